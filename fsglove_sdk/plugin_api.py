@@ -48,6 +48,15 @@ class Source(Plugin):
     ends when the source is closed or exhausted (a recording, a finite sim run).
     """
 
+    @classmethod
+    def from_spec(cls, spec: str) -> "Source":
+        """Build the source from the text after ``<name>:`` in a ``--source`` string.
+
+        ``--source sim:left`` calls the ``sim`` source's ``from_spec("left")``;
+        ``--source grpc://host:50051`` calls ``grpc``'s with ``"//host:50051"``.
+        """
+        raise NotImplementedError(f"{cls.__name__} cannot be opened from a --source string")
+
     @abc.abstractmethod
     def frames(self) -> Iterator[GloveFrame]:
         """Synchronized frames in time order."""

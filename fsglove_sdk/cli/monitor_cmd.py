@@ -1,0 +1,45 @@
+"""``fsglove monitor``: a live per-IMU health table for any source."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("monitor", help="live per-IMU health table (rate, errors, staleness)")
+    p.add_argument("--source", default="sim", help="sim, sim:left, serial:glove.toml, grpc://host:port, ...")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--refresh", type=float, default=0.5, help="table refresh period, s")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.live import Live
+
+    from fsglove_sdk.cli.health_view import health_table
+    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.registry import PluginError
+    from fsglove_sdk.sources import open_source
+    from fsglove_sdk.stream_stats import StreamStats
+
+    try:
+        source = open_source(args.source)
+    except (PluginError, ValueError, OSError) as exc:
+        raise CliError(str(exc)) from None
+    stats = StreamStats()
+    console = Console()
+    start = time.monotonic()
+    next_draw = 0.0
+    with source, Live(health_table(source.health(), stats), console=console, auto_refresh=False) as live:
+        for frame in source.frames():
+            stats.add(frame)
+            now = time.monotonic()
+            if now >= next_draw:
+                live.update(health_table(source.health(), stats), refresh=True)
+                next_draw = now + args.refresh
+            if args.duration is not None and now - start >= args.duration:
+                break
+        live.update(health_table(source.health(), stats), refresh=True)
+    return 0
