@@ -1,0 +1,348 @@
+"""Group the 16 IMU streams into fixed-rate glove frames (approximate-time policy).
+
+The policy follows ROS ``message_filters`` ApproximateTime, adapted to a glove
+whose IMUs all run at the same nominal rate:
+
+* Frames lie on a grid of the IMU period on the **host** clock. Host receive
+  time is the key because the 16 HI229 clocks are independent free-running
+  crystals: their timestamps share neither an epoch nor a rate, so only the
+  host clock puts all IMUs on one time axis. (Device time is still carried on
+  every sample and used for the clock-offset estimate.)
+* A sample joins the frame whose grid time is nearest, if it lies within
+  ``slop`` of it; among several samples of one IMU the nearest wins.
+* A frame is emitted once every live IMU has contributed, or once its deadline
+  ``frame time + slop + latency`` has passed (``push`` sees time advance through
+  sample host times; ``flush(now)`` must be called periodically for the rest).
+* An IMU with no sample in a frame is marked not fresh and carries its last
+  value and age; once that age passes ``stale_limit`` its status is MISSING.
+  An IMU silent for longer than ``stale_limit`` stops holding frames back.
+* The grid phase follows the mean arrival phase of fresh samples (a first-order
+  loop), so host/device rate mismatch does not walk the grid off the samples.
+* Duplicates (same IMU, same device timestamp) and samples older than an
+  already emitted frame are dropped and counted; reordering within the
+  frames still pending is harmless.
+
+When every IMU has been silent for ``stale_limit`` the grid pauses (no empty
+frames are produced) and re-anchors on the next sample.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuSample, ImuStatus
+
+PHASE_GAIN = 0.1
+"""Fraction of a frame's mean arrival offset applied to the grid phase."""
+
+_DUP_HISTORY = 4
+"""Device timestamps remembered per IMU for duplicate detection."""
+
+_OFFSET_RESET_NS = 1_000_000_000
+"""A clock-offset sample this far above the estimate means the device clock restarted."""
+
+
+class _Pending:
+    """A frame on the grid that has not been emitted yet."""
+
+    __slots__ = ("slots", "dist", "have", "needed", "sum_d", "nfresh")
+
+    def __init__(self, needed: int) -> None:
+        self.needed = needed
+        self.slots: list[ImuSample | None] = [None] * NUM_IMUS
+        self.dist: list[int] = [0] * NUM_IMUS
+        self.have = 0
+        self.sum_d = 0
+        self.nfresh = 0
+
+
+class ImuSynchronizer:
+    """Approximate-time synchronizer of per-IMU samples into ``GloveFrame``s. Pure logic, no threads.
+
+    Args:
+        rate_hz: Nominal IMU rate, Hz; frames are emitted at this rate.
+        slop_ns: Largest distance between a sample's host time and its frame's time, ns
+            (at most half the period, so every sample belongs to at most one frame).
+        stale_limit_ns: Age past which a held value is MISSING rather than STALE, ns.
+        hand: Hand the glove is on (copied to frames).
+        glove_id: Glove id (copied to frames).
+        latency_ns: Extra wait past ``frame time + slop`` before emitting an incomplete frame, ns.
+        imus: IMU indices that are expected (those with a port); default all 16.
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        slop_ns: int,
+        stale_limit_ns: int,
+        hand: HandSide | str = HandSide.RIGHT,
+        glove_id: str = "glove",
+        *,
+        latency_ns: int = 2_000_000,
+        imus: "list[int] | tuple[int, ...] | None" = None,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        period = int(round(1e9 / rate_hz))
+        if not 0 < slop_ns <= period // 2:
+            raise ValueError(f"slop_ns must be in (0, {period // 2}] (half the period), got {slop_ns}")
+        if stale_limit_ns <= 0 or latency_ns < 0:
+            raise ValueError(f"stale_limit_ns must be > 0 and latency_ns >= 0, got {stale_limit_ns}, {latency_ns}")
+        expected = tuple(range(NUM_IMUS)) if imus is None else tuple(sorted(set(imus)))
+        for k in expected:
+            if not 0 <= k < NUM_IMUS:
+                raise ValueError(f"imus: index {k} outside 0..{NUM_IMUS - 1}")
+        self.period_ns = period
+        self.slop_ns = int(slop_ns)
+        self.stale_limit_ns = int(stale_limit_ns)
+        self.latency_ns = int(latency_ns)
+        self.hand = HandSide.parse(hand)
+        self.glove_id = glove_id
+        self.imus = expected
+
+        self.frames_emitted = 0
+        self.samples_in = 0
+        self.duplicates = 0
+        self.late_dropped = 0
+        self.stale_imu_slots = 0
+        self.outside_slop = 0
+        self.superseded = 0
+        self.rejected = 0
+
+        self._half = period // 2
+        self._wait = self.slop_ns + self.latency_ns
+        self._anchored = False
+        self._next_idx = 0
+        self._next_time = 0
+        self._start_ns = 0
+        self._now = 0
+        self._last_any = 0
+        self._pending: dict[int, _Pending] = {}
+        self._last_seen: list[int | None] = [None] * NUM_IMUS
+        self._newest: list[int] = [-1] * NUM_IMUS
+        self._held: list[ImuSample | None] = [None] * NUM_IMUS
+        self._loose: list[ImuSample | None] = [None] * NUM_IMUS
+        self._recent_dev: list[deque[int]] = [deque(maxlen=_DUP_HISTORY) for _ in range(NUM_IMUS)]
+        self._offset: list[int | None] = [None] * NUM_IMUS
+        self._offset_leak = max(1, period // 1000)
+        self._expected_set = frozenset(expected)
+
+    def counters(self) -> dict[str, int]:
+        """All counters by name."""
+        return {
+            "frames_emitted": self.frames_emitted,
+            "samples_in": self.samples_in,
+            "duplicates": self.duplicates,
+            "late_dropped": self.late_dropped,
+            "stale_imu_slots": self.stale_imu_slots,
+            "outside_slop": self.outside_slop,
+            "superseded": self.superseded,
+            "rejected": self.rejected,
+        }
+
+    def clock_offsets_ns(self) -> list[int | None]:
+        """Per IMU, the estimated ``host - device`` clock offset, ns (``None`` until seen)."""
+        return list(self._offset)
+
+    def push(self, sample: ImuSample) -> list[GloveFrame]:
+        """Add one sample; return the frames it completed or made due (oldest first)."""
+        self.samples_in += 1
+        k = sample.imu
+        if k not in self._expected_set:
+            self.rejected += 1
+            return []
+        dev = sample.device_time_ns
+        recent = self._recent_dev[k]
+        if dev in recent:
+            self.duplicates += 1
+            return []
+        h = sample.host_time_ns
+        if not self._anchored:
+            self._anchor(h)
+        out: list[GloveFrame] = []
+        if h > self._now:
+            self._now = h
+            if self._next_time + self._wait < h:
+                self._emit_due(h, out)
+                if not self._anchored:
+                    self._anchor(h)
+
+        d = h - self._next_time
+        i = (d + self._half) // self.period_ns
+        if i < 0:
+            self.late_dropped += 1
+            return out
+        recent.append(dev)
+        self._track_offset(k, h - dev)
+        last = self._last_seen[k]
+        if last is None or h > last:
+            self._last_seen[k] = h
+        if h > self._last_any:
+            self._last_any = h
+        dd = d - i * self.period_ns
+        if dd > self.slop_ns or dd < -self.slop_ns:
+            self.outside_slop += 1
+            loose = self._loose[k]
+            if loose is None or h > loose.host_time_ns:
+                self._loose[k] = sample
+            return out
+
+        idx = self._next_idx + i
+        frame = self._pending.get(idx)
+        if frame is None:
+            frame = self._pending[idx] = _Pending(self._needed_mask(self._next_time + i * self.period_ns))
+        bit = 1 << k
+        if frame.have & bit:
+            adist = dd if dd >= 0 else -dd
+            old = frame.dist[k]
+            if adist >= (old if old >= 0 else -old):
+                self.superseded += 1
+                return out
+            self.superseded += 1
+            frame.sum_d -= old
+        else:
+            frame.have |= bit
+            frame.nfresh += 1
+        frame.slots[k] = sample
+        frame.dist[k] = dd
+        frame.sum_d += dd
+        if idx > self._newest[k]:
+            self._newest[k] = idx
+        if frame.have & frame.needed == frame.needed:
+            self._emit_ready(idx, out)
+        return out
+
+    def flush(self, now_ns: int) -> list[GloveFrame]:
+        """Emit the frames whose deadline is before ``now_ns`` (host clock, ns), oldest first."""
+        out: list[GloveFrame] = []
+        if self._anchored and now_ns > self._now:
+            self._now = now_ns
+        if self._anchored:
+            self._emit_due(self._now, out)
+        return out
+
+    def _anchor(self, h: int) -> None:
+        self._anchored = True
+        self._next_time = h
+        self._start_ns = h
+        self._pending.clear()
+
+    def _emit_due(self, now: int, out: list[GloveFrame]) -> None:
+        limit = self.stale_limit_ns + self.period_ns
+        while self._anchored and self._next_time + self._wait < now:
+            if self._next_idx not in self._pending and self._next_time - self._last_any > limit:
+                # Every IMU is gone: pause the grid instead of producing empty frames.
+                self._anchored = False
+                return
+            out.append(self._emit_next())
+
+    def _emit_ready(self, idx: int, out: list[GloveFrame]) -> None:
+        """Frame ``idx`` is complete: emit it and the older frames whose gaps are known lost.
+
+        A serial port delivers one IMU's samples in order, so an IMU missing from an
+        older frame that has already contributed to a newer one lost that sample.
+        """
+        pending = self._pending
+        newest = self._newest
+        while self._next_idx < idx:
+            j = self._next_idx
+            frame = pending.get(j)
+            have = frame.have if frame is not None else 0
+            needed = frame.needed if frame is not None else self._needed_mask(self._next_time)
+            missing = needed & ~have
+            k = 0
+            while missing:
+                if missing & 1 and newest[k] <= j:
+                    return
+                missing >>= 1
+                k += 1
+            out.append(self._emit_next())
+        out.append(self._emit_next())
+
+    def _needed_mask(self, t: int) -> int:
+        """Bits of the expected IMUs still live at time ``t`` (those a frame waits for)."""
+        mask = 0
+        startup = t - self._start_ns <= self.stale_limit_ns
+        limit = self.stale_limit_ns
+        seen = self._last_seen
+        for k in self.imus:
+            last = seen[k]
+            if startup or (last is not None and t - last <= limit):
+                mask |= 1 << k
+        return mask
+
+    def _emit_next(self) -> GloveFrame:
+        t = self._next_time
+        pending = self._pending.pop(self._next_idx, None)
+        samples: list[ImuSample | None] = [None] * NUM_IMUS
+        fresh = np.zeros(NUM_IMUS, dtype=bool)
+        age = np.full(NUM_IMUS, -1, dtype=np.int64)
+        have = pending.have if pending is not None else 0
+        held = self._held
+        loose = self._loose
+        stale = 0
+        for k in self.imus:
+            if have >> k & 1:
+                s = pending.slots[k]
+                samples[k] = s
+                held[k] = s
+                fresh[k] = True
+                age[k] = 0
+                continue
+            stale += 1
+            last = held[k]
+            cand = loose[k]
+            if cand is not None and cand.host_time_ns <= t:
+                if last is None or cand.host_time_ns > last.host_time_ns:
+                    last = held[k] = cand
+                loose[k] = None
+            if last is None:
+                continue
+            a = t - last.host_time_ns
+            age[k] = a
+            samples[k] = ImuSample(
+                imu=last.imu,
+                device_time_ns=last.device_time_ns,
+                host_time_ns=last.host_time_ns,
+                seq=last.seq,
+                quat=last.quat,
+                acc=last.acc,
+                gyro=last.gyro,
+                mag=last.mag,
+                status=ImuStatus.MISSING if a > self.stale_limit_ns else ImuStatus.STALE,
+            )
+        self.stale_imu_slots += stale
+        frame = GloveFrame(
+            frame_time_ns=t,
+            samples=samples,
+            fresh=fresh,
+            age_ns=age,
+            hand=self.hand,
+            glove_id=self.glove_id,
+            seq=self.frames_emitted,
+            clock_offset_ns=self._frame_offset(),
+        )
+        self.frames_emitted += 1
+        self._next_idx += 1
+        self._next_time = t + self.period_ns
+        if pending is not None and pending.nfresh:
+            self._next_time += int(PHASE_GAIN * pending.sum_d / pending.nfresh)
+        return frame
+
+    def _track_offset(self, k: int, off: int) -> None:
+        # A running minimum of host - device follows the transport-latency floor;
+        # the slow upward leak lets it follow clock drift.
+        est = self._offset[k]
+        if est is None or off < est or off - est > _OFFSET_RESET_NS:
+            self._offset[k] = off
+        else:
+            self._offset[k] = est + self._offset_leak if est + self._offset_leak < off else off
+
+    def _frame_offset(self) -> int:
+        for k in self.imus:
+            est = self._offset[k]
+            if est is not None:
+                return est
+        return 0

@@ -1,0 +1,263 @@
+"""ImuSynchronizer: approximate-time grouping of 16 IMU streams into glove frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.datamodel import NUM_IMUS, HandSide, ImuSample, ImuStatus
+from fsglove_sdk.sync import ImuSynchronizer
+
+P = 10_000_000  # 100 Hz period, ns
+SLOP = 4_000_000
+STALE = 200_000_000
+LAT = 2_000_000
+T0 = 5_000_000_000
+
+
+def make_sync(**kw) -> ImuSynchronizer:
+    args = dict(rate_hz=100, slop_ns=SLOP, stale_limit_ns=STALE, hand=HandSide.LEFT, glove_id="g1", latency_ns=LAT)
+    args.update(kw)
+    return ImuSynchronizer(**args)
+
+
+def sample(k: int, n: int, host: int | None = None, dev_skew: int = 0) -> ImuSample:
+    """Sample ``n`` of IMU ``k``; its quat encodes (k, n) so tests can see which sample landed where."""
+    return ImuSample(
+        imu=k,
+        device_time_ns=n * P + k * 1_234_567 + dev_skew,
+        host_time_ns=T0 + n * P + k * 20_000 if host is None else host,
+        seq=n,
+        quat=np.array([1.0, k, n, 0.0]),
+    )
+
+
+def run(sync: ImuSynchronizer, samples: list[ImuSample], end_ns: int | None = None) -> list:
+    frames = []
+    for s in samples:
+        frames += sync.push(s)
+    if end_ns is not None:
+        frames += sync.flush(end_ns)
+    return frames
+
+
+def stream(n_frames: int, skip: set[tuple[int, int]] = frozenset()) -> list[ImuSample]:
+    return [sample(k, n) for n in range(n_frames) for k in range(NUM_IMUS) if (k, n) not in skip]
+
+
+def sample_n(frame, k: int) -> int:
+    return int(frame.samples[k].quat[2])
+
+
+def test_perfect_streams_give_one_full_frame_per_period():
+    sync = make_sync()
+    frames = run(sync, stream(50))
+    assert len(frames) == 50  # the last frame completes on its 16th sample, no flush needed
+    for n, f in enumerate(frames):
+        assert f.seq == n
+        assert f.fresh.all()
+        assert (f.age_ns == 0).all()
+        assert [sample_n(f, k) for k in range(NUM_IMUS)] == [n] * NUM_IMUS
+        assert all(s.status == ImuStatus.OK for s in f.samples)
+        assert f.hand is HandSide.LEFT and f.glove_id == "g1"
+        assert abs(f.frame_time_ns - (T0 + n * P)) < 400_000
+    steps = np.diff([f.frame_time_ns for f in frames])
+    assert np.all(np.abs(steps - P) < 100_000)
+    assert sync.frames_emitted == 50 and sync.samples_in == 800 and sync.stale_imu_slots == 0
+
+
+def test_dropped_sample_marks_exactly_that_imu_stale_in_that_frame():
+    sync = make_sync()
+    frames = run(sync, stream(40, skip={(5, 20)}))
+    assert len(frames) == 40
+    for n, f in enumerate(frames):
+        expect = np.ones(NUM_IMUS, bool)
+        if n == 20:
+            expect[5] = False
+        assert np.array_equal(f.fresh, expect), n
+    stale = frames[20].samples[5]
+    assert sample_n(frames[20], 5) == 19  # carries the last value
+    assert stale.status == ImuStatus.STALE
+    assert frames[20].age_ns[5] == frames[20].frame_time_ns - stale.host_time_ns
+    assert 0.9 * P < frames[20].age_ns[5] < 1.1 * P
+    assert frames[19].samples[5].status == ImuStatus.OK  # the held copy did not touch the fresh one
+    assert sync.stale_imu_slots == 1
+
+
+def test_duplicates_are_dropped_and_counted():
+    sync = make_sync()
+    samples = stream(10)
+    dup = [sample(3, 4, host=T0 + 4 * P + 500_000), sample(3, 4, host=T0 + 5 * P)]
+    frames = run(sync, samples[: 16 * 5] + dup + samples[16 * 5 :])
+    assert sync.duplicates == 2
+    assert len(frames) == 10 and all(f.fresh.all() for f in frames)
+    assert sample_n(frames[5], 3) == 5
+
+
+def test_sample_older_than_an_emitted_frame_is_dropped_as_late():
+    sync = make_sync()
+    frames = run(sync, stream(10))
+    late = sample(2, 3, dev_skew=1)  # distinct device time, frame 3 long gone
+    assert sync.push(late) == []
+    assert sync.late_dropped == 1
+    assert len(frames) == 10
+
+
+def test_small_reordering_across_imus_is_harmless():
+    # Each IMU's samples arrive in order (one port, one reader), but the 16 reader
+    # threads hand them over with up to 1.5 ms of scheduling delay, so IMUs
+    # interleave across frame boundaries and host times are not in push order.
+    rng = np.random.default_rng(3)
+    samples = stream(40)
+    handover = [s.host_time_ns + int(rng.integers(0, 1_500_000)) for s in samples]
+    reordered = [samples[i] for i in np.argsort(handover, kind="stable")]
+    hosts = [s.host_time_ns for s in reordered]
+    assert any(b < a for a, b in zip(hosts, hosts[1:]))
+    sync = make_sync()
+    frames = run(sync, reordered, end_ns=T0 + 39 * P + SLOP + LAT + 1_000_000)
+    assert len(frames) == 40
+    assert all(f.fresh.all() for f in frames)
+    for n, f in enumerate(frames):
+        assert [sample_n(f, k) for k in range(NUM_IMUS)] == [n] * NUM_IMUS
+    assert sync.late_dropped == 0
+
+
+def test_lost_sample_does_not_hold_back_later_frames():
+    sync = make_sync()
+    out = run(sync, stream(3, skip={(9, 1)}))
+    # Frame 1 lacks IMU 9, but IMU 9 has already delivered frame 2: frame 1 goes out at once.
+    assert len(out) == 3
+    assert np.flatnonzero(~out[1].fresh).tolist() == [9]
+
+
+def test_incomplete_frame_waits_for_its_deadline():
+    sync = make_sync()
+    out = run(sync, [sample(k, 0) for k in range(NUM_IMUS) if k != 2])
+    assert out == []
+    t_frame = T0  # first sample anchors the grid
+    assert sync.flush(t_frame + SLOP + LAT - 1) == []
+    (frame,) = sync.flush(t_frame + SLOP + LAT + 1)
+    assert not frame.fresh[2] and frame.fresh.sum() == 15
+    assert frame.samples[2] is None and frame.age_ns[2] == -1  # never seen
+
+
+def test_silent_imu_goes_stale_then_missing_and_stops_holding_frames():
+    sync = make_sync()
+    n_frames, stop = 60, 10
+    skip = {(7, n) for n in range(stop, n_frames)}
+    frames = []
+    emitted_on_push = 0
+    for s in stream(n_frames, skip):
+        out = sync.push(s)
+        frames += out
+        emitted_on_push += bool(out)
+    frames += sync.flush(T0 + (n_frames - 1) * P + SLOP + LAT + 1_000_000)
+    assert len(frames) == n_frames
+    last_host = T0 + (stop - 1) * P + 7 * 20_000
+    for n, f in enumerate(frames):
+        fresh_expected = np.ones(NUM_IMUS, bool)
+        if n >= stop:
+            fresh_expected[7] = False
+        assert np.array_equal(f.fresh, fresh_expected)
+        if n >= stop:
+            age = f.frame_time_ns - last_host
+            assert f.age_ns[7] == age
+            assert sample_n(f, 7) == stop - 1
+            assert f.samples[7].status == (ImuStatus.MISSING if age > STALE else ImuStatus.STALE)
+    statuses = [f.samples[7].status for f in frames[stop:]]
+    assert ImuStatus.STALE in statuses and ImuStatus.MISSING in statuses
+    first_missing = statuses.index(ImuStatus.MISSING)
+    assert all(s == ImuStatus.STALE for s in statuses[:first_missing])
+    assert all(s == ImuStatus.MISSING for s in statuses[first_missing:])
+    # Once IMU 7 is past the stale limit, frames complete on the last live IMU's sample.
+    assert emitted_on_push >= n_frames - (STALE // P) - 3
+    assert sync.stale_imu_slots == n_frames - stop
+
+
+def test_jittered_host_times_within_slop_group_correctly():
+    rng = np.random.default_rng(11)
+    n_frames = 200
+    samples = []
+    for n in range(n_frames):
+        hosts = T0 + n * P + rng.integers(-2_000_000, 2_000_001, NUM_IMUS)
+        for k in np.argsort(hosts):
+            samples.append(sample(int(k), n, host=int(hosts[k])))
+    sync = make_sync()
+    frames = run(sync, samples, end_ns=T0 + (n_frames - 1) * P + SLOP + LAT + 1_000_000)
+    assert len(frames) == n_frames
+    for n, f in enumerate(frames):
+        assert f.fresh.all(), n
+        assert [sample_n(f, k) for k in range(NUM_IMUS)] == [n] * NUM_IMUS
+        assert abs(f.frame_time_ns - (T0 + n * P)) < 2_000_000
+
+
+def test_grid_follows_imu_rate_mismatch():
+    # IMUs 0.5 % fast against the host clock: a fixed grid would slide off them within 1 s.
+    period = int(P / 1.005)
+    samples = [sample(k, n, host=T0 + n * period + k * 10_000) for n in range(1500) for k in range(NUM_IMUS)]
+    sync = make_sync()
+    frames = run(sync, samples, end_ns=T0 + 1499 * period + SLOP + LAT + 1_000_000)
+    assert len(frames) == 1500
+    assert sum(not f.fresh.all() for f in frames) == 0
+    assert sync.outside_slop == 0
+
+
+def test_all_imus_silent_pauses_the_grid_and_resumes():
+    sync = make_sync()
+    frames = run(sync, stream(5))
+    gap_frames = sync.flush(T0 + 5 * P + 10 * STALE)
+    # Frames continue (all stale) until every IMU is past the stale limit, then stop.
+    assert STALE // P <= len(gap_frames) <= STALE // P + 3
+    assert not any(f.fresh.any() for f in gap_frames)
+    assert all(s.status == ImuStatus.MISSING for s in gap_frames[-1].samples)
+    assert sync.flush(T0 + 5 * P + 20 * STALE) == []
+    t1 = T0 + 5 * P + 30 * STALE
+    resumed = run(sync, [sample(k, 100 + n, host=t1 + n * P + k) for n in range(5) for k in range(NUM_IMUS)])
+    assert len(resumed) == 5 and all(f.fresh.all() for f in resumed)
+    seqs = [f.seq for f in frames + gap_frames + resumed]
+    assert seqs == list(range(len(seqs)))
+
+
+def test_subset_of_imus_and_unexpected_index():
+    sync = make_sync(imus=[0, 4, 9])
+    samples = [sample(k, n) for n in range(6) for k in (0, 4, 9)]
+    frames = run(sync, samples[:9] + [sample(5, 2)] + samples[9:])
+    assert sync.rejected == 1
+    assert len(frames) == 6
+    for f in frames:
+        assert f.fresh[[0, 4, 9]].all() and f.fresh.sum() == 3
+        assert all(f.samples[k] is None for k in range(NUM_IMUS) if k not in (0, 4, 9))
+    assert sync.stale_imu_slots == 0
+
+
+def test_closest_sample_wins_when_an_imu_sends_twice():
+    sync = make_sync()
+    samples = stream(4)
+    extra = sample(6, 2, host=T0 + 2 * P + 3_000_000, dev_skew=5)  # farther from frame 2 than the regular one
+    frames = run(sync, samples[: 16 * 2 + 8] + [extra] + samples[16 * 2 + 8 :])
+    assert sync.superseded == 1
+    assert frames[2].samples[6].device_time_ns == samples[16 * 2 + 6].device_time_ns
+
+
+def test_clock_offset_estimate_is_host_minus_device_floor():
+    sync = make_sync()
+    frames = run(sync, stream(20))
+    offsets = sync.clock_offsets_ns()
+    for k in range(NUM_IMUS):
+        assert offsets[k] == T0 + k * 20_000 - k * 1_234_567
+    assert frames[-1].clock_offset_ns == offsets[0]
+
+
+@pytest.mark.parametrize(
+    "kw, word",
+    [
+        (dict(rate_hz=0), "rate_hz"),
+        (dict(slop_ns=6_000_000), "slop_ns"),
+        (dict(slop_ns=0), "slop_ns"),
+        (dict(stale_limit_ns=0), "stale_limit_ns"),
+        (dict(imus=[3, 16]), "imus"),
+    ],
+)
+def test_bad_arguments_are_named(kw, word):
+    with pytest.raises(ValueError, match=word):
+        make_sync(**kw)
