@@ -304,11 +304,11 @@ def validate_mano_arrays(arrays: Mapping[str, Any], where: str) -> dict[str, np.
     out["f"] = faces
     row_sums = out["J_regressor"].sum(axis=1)
     if np.any(np.abs(row_sums - 1.0) > _SUM_TOL):
-        bad = int(np.argmax(np.abs(row_sums - 1.0)))
+        bad = int(np.flatnonzero(np.abs(row_sums - 1.0) > _SUM_TOL)[0])
         raise ManoFormatError(f"{where}: key 'J_regressor' row {bad} sums to {row_sums[bad]:.6g}; expected 1")
     weight_sums = out["weights"].sum(axis=1)
     if np.any(np.abs(weight_sums - 1.0) > _SUM_TOL):
-        bad = int(np.argmax(np.abs(weight_sums - 1.0)))
+        bad = int(np.flatnonzero(np.abs(weight_sums - 1.0) > _SUM_TOL)[0])
         raise ManoFormatError(f"{where}: key 'weights' row {bad} sums to {weight_sums[bad]:.6g}; expected 1")
     kintree = out["kintree_table"]
     if not (np.array_equal(kintree[0, 1:], JOINT_PARENTS[1:]) and np.array_equal(kintree[1], np.arange(NUM_JOINTS))):
