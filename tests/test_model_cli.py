@@ -98,7 +98,7 @@ def test_export_global_rotation_turns_the_mesh_about_the_wrist(tmp_path: Path) -
     wrist = model.J_regressor[0] @ model.v_template
     expected = (model.v_template - wrist) @ axis_angle_to_matrix(rotvec).T + wrist
     np.testing.assert_allclose(_read_vertices(out), expected, atol=1e-6)
-    text = ",".join(f"{v!r}" for v in pose.ravel())
+    text = ",".join(repr(v) for v in pose.ravel().tolist())
     again = tmp_path / "turned_text.ply"
     assert main(["model", "export", "--pose", text, str(again)]) == 0
     np.testing.assert_allclose(_read_vertices(again), expected, atol=1e-6)
