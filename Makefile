@@ -28,5 +28,17 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
+# Generated gRPC code, committed. protoc writes absolute imports ("from fsglove.v1
+# import glove_pb2"); the sed step turns them into package-relative ones so the
+# modules import from inside fsglove_sdk.transport._gen without sys.path changes.
+PROTO_OUT ?= fsglove_sdk/transport/_gen
+PROTOS := proto/fsglove/v1/glove.proto proto/fsglove_v0/imu_packet.proto
+
+proto:
+	mkdir -p $(PROTO_OUT)
+	$(PY) -m grpc_tools.protoc -Iproto --python_out=$(PROTO_OUT) --pyi_out=$(PROTO_OUT) --grpc_python_out=$(PROTO_OUT) $(PROTOS)
+	sed -i -E 's/^from (fsglove\.v1|fsglove_v0) import /from . import /' $(PROTO_OUT)/fsglove/v1/*_pb2*.py $(PROTO_OUT)/fsglove_v0/*_pb2*.py
+	touch $(PROTO_OUT)/__init__.py $(PROTO_OUT)/fsglove/__init__.py $(PROTO_OUT)/fsglove/v1/__init__.py $(PROTO_OUT)/fsglove_v0/__init__.py
+
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
