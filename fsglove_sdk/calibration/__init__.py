@@ -1,0 +1,1 @@
+"""DiffHCal: pose, shape and dorsal calibration of the glove (DESIGN §6)."""

@@ -1,0 +1,76 @@
+"""Pose calibration on synthetic, noise-free glove readings built from the measurement model."""
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.calibration.pose_solver import (
+    PoseSolverOptions,
+    link_rotations_from_imus,
+    solve_pose_calibration,
+)
+from fsglove_sdk.calibration.so3_mean import robust_mean_quat
+from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, link_rotations, nominal_joint_frames, pose_from_link_rotations
+from fsglove_sdk.mounting import MODEL_R_IMUWORLD_NOMINAL, model_R_imuworld, nominal_link_R_imu
+from fsglove_sdk.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_quat, quat_angle, quat_multiply
+
+
+def _scene(hand, seed=0, samples=200):
+    """True A_i, C_i, pose rotations, and readings for the holds and a hinge-respecting motion."""
+    rng = np.random.default_rng(seed)
+    frames = nominal_joint_frames()
+    A = model_R_imuworld(rng.uniform(-np.deg2rad(10), np.deg2rad(10), 16))
+    C = axis_angle_to_matrix(rng.uniform(-1, 1, (16, 3)) * np.deg2rad(20)) @ nominal_link_R_imu(hand)
+    x_pose = axis_angle_to_matrix([-np.deg2rad(rng.uniform(75, 105)), 0.05, 0.0])
+    P = np.stack([axis_angle_to_matrix([0.03, 0.0, -0.02]), x_pose, axis_angle_to_matrix([0.0, np.deg2rad(rng.uniform(75, 105)), 0.0]) @ x_pose])
+    holds = matrix_to_quat(np.swapaxes(A, -1, -2)[None] @ P[:, None] @ C[None])
+    angles = np.zeros((samples, 16, 3))
+    angles[:, :, 2] = rng.uniform(np.maximum(JOINT_LIMITS[:, 2, 0], -0.5), np.minimum(JOINT_LIMITS[:, 2, 1], 1.5), (samples, 16))
+    angles[:, [1, 4, 7, 10], 1] = rng.uniform(-0.3, 0.3, (samples, 4))
+    angles[:, 13, :] = rng.uniform(-0.2, 0.6, (samples, 3))
+    angles[:, 0] = rng.uniform(-0.5, 0.5, (samples, 3))
+    pose = anatomical_to_pose(angles, frames, hand)
+    readings = matrix_to_quat(np.swapaxes(A, -1, -2) @ link_rotations(pose) @ C)
+    return frames, A, C, holds, readings, pose
+
+
+@pytest.mark.parametrize("hand", ["right", "left"])
+def test_recovers_alignment_and_installation_exactly_from_noise_free_data(hand):
+    frames, A, C, holds, readings, pose = _scene(hand)
+    cal = solve_pose_calibration(holds, frames, hand, readings, PoseSolverOptions(use_priors=False))
+    c_err = quat_angle(matrix_to_quat(cal.link_R_imu), matrix_to_quat(C))
+    a_err = quat_angle(matrix_to_quat(cal.model_R_imuworld), matrix_to_quat(A))
+    assert np.rad2deg(c_err).max() < 1e-3
+    assert np.rad2deg(a_err).max() < 1e-3
+    est_pose = pose_from_link_rotations(link_rotations_from_imus(readings, cal))
+    joint_err = quat_angle(axis_angle_to_quat(est_pose[:, 1:]), axis_angle_to_quat(pose[:, 1:]))
+    assert np.rad2deg(joint_err).max() < 1e-3
+    assert np.rad2deg(cal.hold_residual_rad).max() < 1e-3
+
+
+def test_priors_bias_is_small_on_noise_free_data():
+    frames, _, _, holds, readings, pose = _scene("right", seed=1)
+    cal = solve_pose_calibration(holds, frames, "right", readings)
+    est_pose = pose_from_link_rotations(link_rotations_from_imus(readings, cal))
+    joint_err = np.rad2deg(quat_angle(axis_angle_to_quat(est_pose[:, 1:]), axis_angle_to_quat(pose[:, 1:])))
+    assert joint_err.mean() < 0.2 and joint_err.max() < 1.0
+
+
+def test_heading_spread_reports_the_magnetometer_disagreement():
+    frames, A, _, holds, readings, _ = _scene("right", seed=2)
+    cal = solve_pose_calibration(holds, frames, "right", readings, PoseSolverOptions(use_priors=False))
+    heading_R = MODEL_R_IMUWORLD_NOMINAL.T @ A
+    true_h = np.arctan2(heading_R[:, 1, 0], heading_R[:, 0, 0])
+    spread = np.rad2deg(true_h.max() - true_h.min())
+    assert cal.heading_spread_deg() == pytest.approx(spread, abs=0.01)
+
+
+def test_robust_mean_ignores_outliers_and_sign():
+    rng = np.random.default_rng(3)
+    center = axis_angle_to_quat(np.array([0.3, -0.2, 0.1]))
+    noise = axis_angle_to_quat(rng.normal(0, np.deg2rad(0.5), (200, 3)))
+    q = quat_multiply(center, noise)
+    q[::2] *= -1
+    q[:10] = axis_angle_to_quat(rng.normal(0, 1.0, (10, 3)))
+    mean = robust_mean_quat(q)
+    assert np.rad2deg(quat_angle(mean.quat, center)) < 0.2
+    assert np.rad2deg(mean.spread_rad) == pytest.approx(0.5 * np.sqrt(3), rel=0.25)
