@@ -15,6 +15,8 @@ user points at their own copy.
 
 from __future__ import annotations
 
+import _codecs
+import copyreg
 import importlib
 import pickle
 from collections.abc import Mapping
@@ -168,10 +170,10 @@ def _allowed_globals() -> dict[tuple[str, str], Any]:
     allowed: dict[tuple[str, str], Any] = {
         ("numpy", "ndarray"): np.ndarray,
         ("numpy", "dtype"): np.dtype,
-        ("copy_reg", "_reconstructor"): __import__("copyreg")._reconstructor,
-        ("copyreg", "_reconstructor"): __import__("copyreg")._reconstructor,
+        ("copy_reg", "_reconstructor"): copyreg._reconstructor,
+        ("copyreg", "_reconstructor"): copyreg._reconstructor,
         # Python-3 re-pickles at protocol < 3 carry byte strings through this.
-        ("_codecs", "encode"): __import__("_codecs").encode,
+        ("_codecs", "encode"): _codecs.encode,
     }
     for module in ("numpy.core.multiarray", "numpy._core.multiarray"):
         allowed[(module, "_reconstruct")] = multiarray._reconstruct
