@@ -1,0 +1,376 @@
+"""A simulated FSGlove: HI229 0x91 frames on 16 virtual serial ports (pty pairs), or into files.
+
+Each port is a pty pair: the simulator writes the master end, and the slave's path
+(``/dev/pts/N``) is what a serial reader opens, exactly like ``/dev/ttyCH9344USB*``.
+The slave fd stays open in the simulator so a reader can open and close the path
+freely. One writer thread writes every IMU's frame at each tick at real time; frames
+are computed ahead by a producer thread so the writer only writes.
+
+Each IMU stamps frames with its own u32 ms clock: a per-IMU offset plus the tick time,
+jittered by an integer in ±``timestamp_jitter_ms`` (the HI229 counts whole ms).
+Injected faults, recorded per (tick, IMU) in the ground truth: lost frames (not
+written), corrupted frames (one payload byte flipped, so the CRC check fails exactly
+once), and overflow (not written because nobody drains the port).
+
+Frames never contain a second ``5A A5`` sync pattern: values are nudged by a few
+float32 ulps when one appears, so a reader joining mid-stream or resynchronising after
+a corrupted frame never takes payload bytes for a header and the counters stay exact.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+import tty
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from fsglove_sdk.datamodel import NUM_IMUS, HandSide
+from fsglove_sdk.driver.config import GloveConfig, PortConfig, SyncConfig, dump_config, required_baud
+from fsglove_sdk.protocol.hi229 import HEADER_SIZE, SYNC, encode_imusol
+from fsglove_sdk.rotations import quat_to_euler_xyz
+from fsglove_sdk.sim.ground_truth import CORRUPTED, DROPPED, OVERFLOW, SENT, GroundTruth, GroundTruthFrame
+from fsglove_sdk.sim.imu_model import ImuSimulator, NoiseProfile, draw_wearing, get_profile
+from fsglove_sdk.sim.motion import Motion, MotionSpec, generate_motion
+
+CHUNK_S = 1.0
+"""Seconds of frames the producer computes at a time."""
+
+_AHEAD_CHUNKS = 3
+
+PRECOMPUTE_S = 60.0
+"""Runs up to this long are computed whole before streaming starts, so nothing competes
+with the writer for the interpreter while it streams."""
+
+
+def encode_sync_free(imu: int, timestamp_ms: int, quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray,
+                     mag: np.ndarray, euler: np.ndarray) -> tuple[bytes, np.ndarray]:  # fmt: skip
+    """An 82-byte 0x91 frame with no ``5A A5`` after its start, and the quaternion it carries.
+
+    Values are scaled by ``1 + k·2e-7`` (and the pressure field set to ``k/100``) for the
+    first ``k`` that gives a clean frame.
+    """
+    for k in range(64):
+        s = 1.0 + k * 2e-7
+        frame = encode_imusol(imu, timestamp_ms, quat * s, acc * s, gyro * s, mag * s, euler * s, k / 100.0)
+        if frame.find(SYNC, 1) < 0:
+            return frame, quat * s
+    raise RuntimeError(f"could not encode IMU {imu} frame at {timestamp_ms} ms without an inner sync pattern")
+
+
+def corrupt_frame(frame: bytes, rng: np.random.Generator, tries: int = 32) -> bytes | None:
+    """``frame`` with one payload byte XOR-ed by a random non-zero mask, or ``None``.
+
+    Only payload bytes change (never sync, length or CRC), and the result has no ``5A A5``
+    after its start, so a decoder counts exactly one CRC error and resynchronises on the
+    next frame. ``None`` when no such flip was found in ``tries`` draws.
+    """
+    for _ in range(tries):
+        out = bytearray(frame)
+        out[int(rng.integers(HEADER_SIZE, len(frame)))] ^= int(rng.integers(1, 256))
+        if out.find(SYNC, 1) < 0:
+            return bytes(out)
+    return None
+
+
+class PtyPort:
+    """One virtual serial port: a raw pty pair with a non-blocking master."""
+
+    def __init__(self) -> None:
+        self.master_fd, self.slave_fd = os.openpty()
+        # Raw mode: no echo, no CR/LF translation, no signals — binary frames pass unchanged.
+        tty.setraw(self.slave_fd)
+        os.set_blocking(self.master_fd, False)
+        self.path = os.ttyname(self.slave_fd)
+        self._pending = bytearray()
+
+    def write(self, data: bytes) -> bool:
+        """Queue ``data`` whole; False (nothing queued) when the port still holds unsent bytes."""
+        self._flush()
+        if self._pending:
+            return False
+        self._pending += data
+        self._flush()
+        return True
+
+    def _flush(self) -> None:
+        while self._pending:
+            try:
+                n = os.write(self.master_fd, self._pending)
+            except BlockingIOError:
+                return
+            del self._pending[:n]
+
+    def close(self) -> None:
+        for fd in (self.master_fd, self.slave_fd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+@dataclass(frozen=True)
+class _Tick:
+    frames: list[bytes]
+    record: GroundTruthFrame
+
+
+class SimulatedGlove:
+    """A simulated 16-IMU glove on pty pairs (``start``) or into files (``render_to_files``).
+
+    Args:
+        hand: ``"right"`` or ``"left"``.
+        rate_hz: Frame rate, Hz.
+        seed: Everything random (wearing, motion, noise, faults, port map) follows from it.
+        profile: Noise profile name or ``NoiseProfile``.
+        duration_s: Stop after this long; ``None`` runs until ``stop()``.
+        motion: A ground-truth motion to play (its length bounds the run); random if ``None``.
+        motion_spec: Segment mix and rate bounds for random motion.
+        glove_id: Id written to the config; ``sim-<hand>-<seed>`` if ``None``.
+    """
+
+    def __init__(
+        self,
+        hand: HandSide | str = HandSide.RIGHT,
+        rate_hz: int = 100,
+        seed: int = 0,
+        profile: "str | NoiseProfile" = "hi229",
+        duration_s: float | None = None,
+        motion: Motion | None = None,
+        motion_spec: MotionSpec | None = None,
+        glove_id: str | None = None,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"SimulatedGlove: rate_hz must be > 0, got {rate_hz}")
+        if duration_s is not None and duration_s <= 0:
+            raise ValueError(f"SimulatedGlove: duration_s must be > 0, got {duration_s}")
+        self.hand = HandSide.parse(hand)
+        self.rate_hz = int(rate_hz)
+        self.seed = int(seed)
+        self.profile = get_profile(profile)
+        self.glove_id = glove_id or f"sim-{self.hand.value}-{self.seed}"
+        rng_wearing, rng_motion, rng_noise, rng_events, rng_ports = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5)
+        )
+        self._rng_motion, self._rng_events = rng_motion, rng_events
+        self.wearing = draw_wearing(self.profile, rng_wearing)
+        self.port_imus = rng_ports.permutation(NUM_IMUS)
+        """IMU carried by each port: port ``p`` carries IMU ``port_imus[p]``."""
+        self._imu = ImuSimulator(self.wearing, self.profile, rng_noise, self.rate_hz)
+        self._motion = motion
+        self._spec = replace(motion_spec or MotionSpec(), duration_s=CHUNK_S, rate_hz=float(self.rate_hz))
+        total = None if duration_s is None else round(duration_s * self.rate_hz)
+        if motion is not None:
+            total = len(motion) if total is None else min(total, len(motion))
+        self.total_frames = total
+        """Ticks the run will produce, ``None`` for an endless run."""
+        self.ground_truth = GroundTruth(self.wearing, self.hand, self.rate_hz, self.port_imus)
+        self._produced = 0
+        self._last_angles: np.ndarray | None = None
+        self._last_position: np.ndarray | None = None
+        self._ports: list[PtyPort] = []
+        self._queue: queue.Queue[list[_Tick] | None] = queue.Queue(maxsize=_AHEAD_CHUNKS)
+        self._stop = threading.Event()
+        self._finished = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.error: BaseException | None = None
+        """What stopped the run early, if anything did."""
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+    @property
+    def port_paths(self) -> list[str]:
+        """Slave paths of the 16 ports (empty before ``start``)."""
+        return [port.path for port in self._ports]
+
+    @property
+    def finished(self) -> bool:
+        """True once the writer has written its last tick (or was stopped)."""
+        return self._finished.is_set()
+
+    def _next_motion(self, n: int) -> Motion:
+        if self._motion is not None:
+            return self._motion.slice(self._produced, self._produced + n)
+        spec = replace(self._spec, duration_s=n / self.rate_hz)
+        motion = generate_motion(spec, self._rng_motion, self.hand, None, self._last_angles, self._last_position,
+                                 self._produced * self.period_ns)  # fmt: skip
+        self._last_angles, self._last_position = motion.angles[-1], motion.wrist_position[-1]
+        return motion
+
+    def _produce(self) -> list[_Tick]:
+        """The next chunk of ticks (empty when the run is over)."""
+        n = round(CHUNK_S * self.rate_hz)
+        if self.total_frames is not None:
+            n = min(n, self.total_frames - self._produced)
+        if n <= 0:
+            return []
+        motion = self._next_motion(n)
+        model_R_link = motion.link_rotations()
+        r = self._imu.measure(model_R_link, motion.wrist_acceleration)
+        euler = np.rad2deg(quat_to_euler_xyz(r.quat))
+        p, rng = self.profile, self._rng_events
+        lost = rng.random((n, NUM_IMUS)) < p.loss_rate
+        corrupt = ~lost & (rng.random((n, NUM_IMUS)) < p.corrupt_rate)
+        events = np.where(lost, DROPPED, np.where(corrupt, CORRUPTED, SENT)).astype(np.int8)
+        index = self._produced + np.arange(n)
+        jitter = rng.integers(-p.timestamp_jitter_ms, p.timestamp_jitter_ms + 1, (n, NUM_IMUS))
+        device_ms = (self.wearing.clock_offset_ms + np.round(index * 1000.0 / self.rate_hz).astype(np.int64)[:, None]
+                     + jitter) & 0xFFFFFFFF  # fmt: skip
+        ticks = []
+        for i in range(n):
+            # Hand the GIL to the writer between ticks so its schedule does not wait for ours.
+            time.sleep(0)
+            ev = events[i].copy()
+            sent_quat = r.quat[i].copy()
+            frames = []
+            for imu in self.port_imus:
+                if ev[imu] == DROPPED:
+                    frames.append(b"")
+                    continue
+                frame, sent_quat[imu] = encode_sync_free(int(imu), int(device_ms[i, imu]), r.quat[i, imu], r.acc[i, imu],
+                                                         r.gyro[i, imu], r.mag[i, imu], euler[i, imu])  # fmt: skip
+                if ev[imu] == CORRUPTED:
+                    bad = corrupt_frame(frame, rng)
+                    if bad is None:
+                        ev[imu] = SENT
+                    else:
+                        frame = bad
+                frames.append(frame)
+            record = GroundTruthFrame(
+                frame_index=int(index[i]), host_time_ns=-1, device_time_ms=device_ms[i], angles=motion.angles[i],
+                pose=motion.pose[i], model_R_link=model_R_link[i], wrist_position=motion.wrist_position[i],
+                heading_rad=r.heading_rad[i], quat=sent_quat, events=ev,
+            )  # fmt: skip
+            ticks.append(_Tick(frames, record))
+        self._produced += n
+        return ticks
+
+    def start(self) -> "SimulatedGlove":
+        """Open the 16 pty pairs and start streaming at real time. Returns ``self``."""
+        if self._ports:
+            raise RuntimeError("SimulatedGlove.start: already started")
+        self._ports = [PtyPort() for _ in range(NUM_IMUS)]
+        first = self._produce()
+        if self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz:
+            while ticks := self._produce():
+                first += ticks
+            self._queue.put(None)
+            self._threads = []
+        else:
+            self._threads = [threading.Thread(target=self._producer, name="fsglove-sim-producer", daemon=True)]
+        self._threads.append(threading.Thread(target=self._writer, args=(first,), name="fsglove-sim-writer", daemon=True))
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def _producer(self) -> None:
+        try:
+            while not self._stop.is_set():
+                ticks = self._produce()
+                self._put(ticks or None)
+                if not ticks:
+                    return
+        except BaseException as exc:  # the writer must learn the run ended, whatever happened
+            self.error = exc
+            self._put(None)
+
+    def _put(self, item: list[_Tick] | None) -> None:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def _writer(self, first: list[_Tick]) -> None:
+        period = self.period_ns
+        t0 = time.monotonic_ns()
+        chunk: list[_Tick] | None = first
+        k = 0
+        try:
+            while chunk and not self._stop.is_set():
+                for tick in chunk:
+                    wait_ns = t0 + k * period - time.monotonic_ns()
+                    if wait_ns > 0 and self._stop.wait(wait_ns / 1e9):
+                        return
+                    host_ns = time.monotonic_ns()
+                    events = tick.record.events
+                    for port, imu, frame in zip(self._ports, self.port_imus, tick.frames):
+                        if frame and not port.write(frame):
+                            events[imu] = OVERFLOW
+                    self.ground_truth.append(replace(tick.record, host_time_ns=host_ns))
+                    k += 1
+                chunk = self._queue.get()
+        except BaseException as exc:
+            self.error = exc
+        finally:
+            self._finished.set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Block until the run has written its last tick; False on timeout."""
+        return self._finished.wait(timeout_s)
+
+    def stop(self) -> None:
+        """Stop streaming, join the threads and close the ports. Idempotent."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=5.0)
+        self._finished.set()
+        for port in self._ports:
+            port.close()
+
+    def __enter__(self) -> "SimulatedGlove":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def config(self, sync: SyncConfig | None = None) -> GloveConfig:
+        """A ``GloveConfig`` for the running glove's ports (port → IMU map shuffled per seed)."""
+        if not self._ports:
+            raise RuntimeError("SimulatedGlove.config: start() the glove first, the ports do not exist yet")
+        return GloveConfig(
+            glove_id=self.glove_id, hand=self.hand, rate_hz=self.rate_hz, baud=required_baud(self.rate_hz) or 921600,
+            mode="9axis", sync=sync or SyncConfig(),
+            ports=tuple(PortConfig(url=port.path, imu=int(imu)) for port, imu in zip(self._ports, self.port_imus)),
+            source=f"<simulated glove {self.glove_id}>",
+        )  # fmt: skip
+
+    def write_config(self, path: str | Path, sync: SyncConfig | None = None) -> Path:
+        """Write ``config()`` as TOML to ``path``; returns the path."""
+        path = Path(path)
+        path.write_text(dump_config(self.config(sync)), encoding="utf-8")
+        return path
+
+    def render_to_files(self, directory: str | Path, duration_s: float | None = None) -> GroundTruth:
+        """Write the run faster than real time: ``port_XX.bin`` per port and ``ground_truth.npz``.
+
+        Host times are the simulated schedule (tick ``k`` at ``k`` periods, ns). The files
+        are raw serial byte streams for codec and driver replay tests; a serial URL cannot
+        open them. Use a fresh glove: this consumes the run ``start`` would stream.
+        """
+        if self._ports:
+            raise RuntimeError("SimulatedGlove.render_to_files: the glove is streaming on ptys")
+        if duration_s is not None:
+            limit = round(duration_s * self.rate_hz)
+            self.total_frames = limit if self.total_frames is None else min(limit, self.total_frames)
+        if self.total_frames is None:
+            raise ValueError("render_to_files: give duration_s (the glove has no duration)")
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        streams = [bytearray() for _ in range(NUM_IMUS)]
+        while ticks := self._produce():
+            for tick in ticks:
+                for stream, frame in zip(streams, tick.frames):
+                    stream += frame
+                self.ground_truth.append(replace(tick.record, host_time_ns=tick.record.frame_index * self.period_ns))
+        for p, stream in enumerate(streams):
+            (directory / f"port_{p:02d}.bin").write_bytes(bytes(stream))
+        self.ground_truth.save(directory / "ground_truth.npz")
+        return self.ground_truth
