@@ -6,21 +6,25 @@ whose IMUs all run at the same nominal rate:
 * Frames lie on a grid of the IMU period on the **host** clock. Host receive
   time is the key because the 16 HI229 clocks are independent free-running
   crystals: their timestamps share neither an epoch nor a rate, so only the
-  host clock puts all IMUs on one time axis. (Device time is still carried on
-  every sample and used for the clock-offset estimate.)
+  host clock puts all IMUs on one time axis.
+* The device clock still sharpens the key: per IMU, a running minimum of
+  ``host - device`` (the transport-latency floor) maps each device timestamp
+  onto the host clock, so a reader thread that was scheduled late does not move
+  its sample in time. The key is ``device + offset``, never later than receipt.
 * A sample joins the frame whose grid time is nearest, if it lies within
   ``slop`` of it; among several samples of one IMU the nearest wins.
-* A frame is emitted once every live IMU has contributed, or once its deadline
-  ``frame time + slop + latency`` has passed (``push`` sees time advance through
-  sample host times; ``flush(now)`` must be called periodically for the rest).
+* A frame is emitted as soon as every live IMU has contributed. A newer
+  complete frame releases the older ones (a port delivers in order, so what
+  they lack was lost). Otherwise a frame waits until ``flush(now)`` finds its
+  deadline ``frame time + slop + latency`` passed; call ``flush`` periodically.
 * An IMU with no sample in a frame is marked not fresh and carries its last
-  value and age; once that age passes ``stale_limit`` its status is MISSING.
-  An IMU silent for longer than ``stale_limit`` stops holding frames back.
+  value and age; once that age passes ``stale_limit`` its status is MISSING,
+  and it no longer holds frames back.
 * The grid phase follows the mean arrival phase of fresh samples (a first-order
   loop), so host/device rate mismatch does not walk the grid off the samples.
 * Duplicates (same IMU, same device timestamp) and samples older than an
-  already emitted frame are dropped and counted; reordering within the
-  frames still pending is harmless.
+  already emitted frame are dropped and counted; reordering among the frames
+  still pending is harmless.
 
 When every IMU has been silent for ``stale_limit`` the grid pauses (no empty
 frames are produced) and re-anchors on the next sample.
@@ -113,20 +117,19 @@ class ImuSynchronizer:
 
         self._half = period // 2
         self._wait = self.slop_ns + self.latency_ns
+        self._horizon = self.stale_limit_ns + period + self._wait
         self._anchored = False
         self._next_idx = 0
         self._next_time = 0
         self._start_ns = 0
-        self._now = 0
         self._last_any = 0
         self._pending: dict[int, _Pending] = {}
         self._last_seen: list[int | None] = [None] * NUM_IMUS
-        self._newest: list[int] = [-1] * NUM_IMUS
         self._held: list[ImuSample | None] = [None] * NUM_IMUS
         self._loose: list[ImuSample | None] = [None] * NUM_IMUS
         self._recent_dev: list[deque[int]] = [deque(maxlen=_DUP_HISTORY) for _ in range(NUM_IMUS)]
         self._offset: list[int | None] = [None] * NUM_IMUS
-        self._offset_leak = max(1, period // 1000)
+        self._offset_leak = max(1, period // 100)
         self._expected_set = frozenset(expected)
 
     def counters(self) -> dict[str, int]:
@@ -158,34 +161,32 @@ class ImuSynchronizer:
         if dev in recent:
             self.duplicates += 1
             return []
-        h = sample.host_time_ns
-        if not self._anchored:
-            self._anchor(h)
+        key = dev + self._track_offset(k, sample.host_time_ns - dev)
         out: list[GloveFrame] = []
-        if h > self._now:
-            self._now = h
-            if self._next_time + self._wait < h:
-                self._emit_due(h, out)
-                if not self._anchored:
-                    self._anchor(h)
+        if not self._anchored:
+            self._anchor(key)
+        elif key - self._next_time > self._horizon:
+            # Nothing for longer than the stale limit and no flush() since: catch up, then re-anchor.
+            self._emit_due(key, out)
+            if not self._anchored:
+                self._anchor(key)
 
-        d = h - self._next_time
+        d = key - self._next_time
         i = (d + self._half) // self.period_ns
         if i < 0:
             self.late_dropped += 1
             return out
         recent.append(dev)
-        self._track_offset(k, h - dev)
         last = self._last_seen[k]
-        if last is None or h > last:
-            self._last_seen[k] = h
-        if h > self._last_any:
-            self._last_any = h
+        if last is None or key > last:
+            self._last_seen[k] = key
+        if key > self._last_any:
+            self._last_any = key
         dd = d - i * self.period_ns
         if dd > self.slop_ns or dd < -self.slop_ns:
             self.outside_slop += 1
             loose = self._loose[k]
-            if loose is None or h > loose.host_time_ns:
+            if loose is None or sample.host_time_ns > loose.host_time_ns:
                 self._loose[k] = sample
             return out
 
@@ -208,8 +209,6 @@ class ImuSynchronizer:
         frame.slots[k] = sample
         frame.dist[k] = dd
         frame.sum_d += dd
-        if idx > self._newest[k]:
-            self._newest[k] = idx
         if frame.have & frame.needed == frame.needed:
             self._emit_ready(idx, out)
         return out
@@ -217,10 +216,8 @@ class ImuSynchronizer:
     def flush(self, now_ns: int) -> list[GloveFrame]:
         """Emit the frames whose deadline is before ``now_ns`` (host clock, ns), oldest first."""
         out: list[GloveFrame] = []
-        if self._anchored and now_ns > self._now:
-            self._now = now_ns
         if self._anchored:
-            self._emit_due(self._now, out)
+            self._emit_due(now_ns, out)
         return out
 
     def _anchor(self, h: int) -> None:
@@ -239,27 +236,14 @@ class ImuSynchronizer:
             out.append(self._emit_next())
 
     def _emit_ready(self, idx: int, out: list[GloveFrame]) -> None:
-        """Frame ``idx`` is complete: emit it and the older frames whose gaps are known lost.
+        """Frame ``idx`` is complete: emit it and every older frame.
 
-        A serial port delivers one IMU's samples in order, so an IMU missing from an
-        older frame that has already contributed to a newer one lost that sample.
+        An IMU missing from an older frame either contributed to frame ``idx``
+        (one port delivers in order, so the older sample was lost) or is no
+        longer live; waiting longer cannot fill the gap.
         """
-        pending = self._pending
-        newest = self._newest
-        while self._next_idx < idx:
-            j = self._next_idx
-            frame = pending.get(j)
-            have = frame.have if frame is not None else 0
-            needed = frame.needed if frame is not None else self._needed_mask(self._next_time)
-            missing = needed & ~have
-            k = 0
-            while missing:
-                if missing & 1 and newest[k] <= j:
-                    return
-                missing >>= 1
-                k += 1
+        while self._next_idx <= idx:
             out.append(self._emit_next())
-        out.append(self._emit_next())
 
     def _needed_mask(self, t: int) -> int:
         """Bits of the expected IMUs still live at time ``t`` (those a frame waits for)."""
@@ -331,14 +315,19 @@ class ImuSynchronizer:
             self._next_time += int(PHASE_GAIN * pending.sum_d / pending.nfresh)
         return frame
 
-    def _track_offset(self, k: int, off: int) -> None:
+    def _track_offset(self, k: int, off: int) -> int:
+        """Update and return IMU ``k``'s ``host - device`` offset estimate from one sample's ``off``."""
         # A running minimum of host - device follows the transport-latency floor;
-        # the slow upward leak lets it follow clock drift.
+        # the upward leak (1 % of a period per sample) lets it follow clock drift.
         est = self._offset[k]
         if est is None or off < est or off - est > _OFFSET_RESET_NS:
-            self._offset[k] = off
+            est = off
         else:
-            self._offset[k] = est + self._offset_leak if est + self._offset_leak < off else off
+            est += self._offset_leak
+            if est > off:
+                est = off
+        self._offset[k] = est
+        return est
 
     def _frame_offset(self) -> int:
         for k in self.imus:

@@ -191,15 +191,30 @@ def test_jittered_host_times_within_slop_group_correctly():
         assert abs(f.frame_time_ns - (T0 + n * P)) < 2_000_000
 
 
-def test_grid_follows_imu_rate_mismatch():
-    # IMUs 0.5 % fast against the host clock: a fixed grid would slide off them within 1 s.
-    period = int(P / 1.005)
+@pytest.mark.parametrize("rate_error", [0.005, -0.005])
+def test_grid_follows_imu_rate_mismatch(rate_error):
+    # IMUs 0.5 % fast or slow against the host clock: a fixed grid would slide off them within 1 s.
+    period = int(P / (1 + rate_error))
     samples = [sample(k, n, host=T0 + n * period + k * 10_000) for n in range(1500) for k in range(NUM_IMUS)]
     sync = make_sync()
     frames = run(sync, samples, end_ns=T0 + 1499 * period + SLOP + LAT + 1_000_000)
     assert len(frames) == 1500
     assert sum(not f.fresh.all() for f in frames) == 0
     assert sync.outside_slop == 0
+
+
+def test_late_scheduled_reader_keeps_its_sample_in_its_frame():
+    # IMU 4's reader thread runs 8 ms late on frame 30 (past the 4 ms slop); its
+    # device timestamp still says when the sample was taken.
+    samples = stream(40)
+    late = samples[30 * 16 + 4]
+    late.host_time_ns += 8_000_000
+    samples.remove(late)
+    samples.insert(31 * 16 + 3, late)  # handed over among frame 31's samples
+    sync = make_sync()
+    frames = run(sync, samples)
+    assert len(frames) == 40 and all(f.fresh.all() for f in frames)
+    assert frames[30].samples[4] is late and sync.outside_slop == 0
 
 
 def test_all_imus_silent_pauses_the_grid_and_resumes():

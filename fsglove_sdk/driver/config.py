@@ -12,7 +12,7 @@ A glove is described by one TOML file (DESIGN §3, §4)::
     [sync]
     slop_ms = 4.0             # approximate-time slop
     stale_limit_ms = 200      # past this an IMU is MISSING, not STALE
-    latency_ms = 2.0          # optional: extra wait before a frame is forced out
+    latency_ms = 10.0         # optional: extra wait for a stalled IMU before a frame goes out without it
 
     [[ports]]
     url = "/dev/ttyCH9344USB0"   # any pyserial ``serial_for_url`` URL
@@ -94,7 +94,7 @@ class SyncConfig:
 
     slop_ms: float = 4.0
     stale_limit_ms: float = 200.0
-    latency_ms: float = 2.0
+    latency_ms: float = 10.0
 
     @property
     def slop_ns(self) -> int:

@@ -1,0 +1,124 @@
+"""The ``serial`` source: serial reader + synchronizer + a bounded frame queue."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
+
+from fsglove_sdk.datamodel import GloveFrame, ImuHealth, ImuSample
+from fsglove_sdk.driver.config import GloveConfig, bundled_config, load_config
+from fsglove_sdk.driver.serial_reader import SerialGloveReader
+from fsglove_sdk.plugin_api import Source
+from fsglove_sdk.sync import ImuSynchronizer
+
+
+class SerialGloveSource(Source):
+    """Glove frames from the HI229s on the serial ports of a glove config.
+
+    The port threads push samples into one ``ImuSynchronizer`` (under a lock); a
+    ticker thread calls ``flush`` once a period so frames keep coming when IMUs
+    stall. Frames wait in a bounded queue; when the consumer falls behind the
+    oldest frames are dropped and counted in ``frames_dropped``.
+
+    Args:
+        config: A ``GloveConfig``, or a path to a glove TOML file.
+        queue_size: Frames buffered for ``frames()``.
+        start: Open the ports now (else call ``start()``).
+    """
+
+    name = "serial"
+    description = "HI229 IMUs on serial ports (CH9344 board, or any pyserial URL)"
+
+    def __init__(self, config: GloveConfig | str | Path, *, queue_size: int = 256, start: bool = True) -> None:
+        self.config = config if isinstance(config, GloveConfig) else load_config(config)
+        cfg = self.config
+        self.sync = ImuSynchronizer(
+            cfg.rate_hz,
+            cfg.sync.slop_ns,
+            cfg.sync.stale_limit_ns,
+            cfg.hand,
+            cfg.glove_id,
+            latency_ns=cfg.sync.latency_ns,
+            imus=[p.imu for p in cfg.ports],
+        )
+        self.reader = SerialGloveReader(cfg, self._on_sample)
+        self.frames_dropped = 0
+        self._queue: deque[GloveFrame] = deque()
+        self._queue_size = queue_size
+        self._cond = threading.Condition()
+        self._closed = threading.Event()
+        self._ticker: threading.Thread | None = None
+        if start:
+            self.start()
+
+    @classmethod
+    def from_spec(cls, spec: str) -> "SerialGloveSource":
+        """``serial:glove.toml`` (a config file) or ``serial:right`` / ``serial:left`` (shipped configs)."""
+        spec = spec.strip()
+        if not spec:
+            raise ValueError("serial source needs a config: 'serial:glove.toml', 'serial:right' or 'serial:left'")
+        if spec.lower() in ("right", "left") and not Path(spec).exists():
+            return cls(bundled_config(spec))
+        return cls(spec)
+
+    def start(self) -> None:
+        """Open the ports and start the threads."""
+        if self._ticker is not None or self._closed.is_set():
+            return
+        self.reader.start()
+        self._ticker = threading.Thread(target=self._tick, name="fsglove-serial-sync", daemon=True)
+        self._ticker.start()
+
+    def frames(self) -> Iterator[GloveFrame]:
+        """Synchronized frames as they are completed; ends when the source is closed."""
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed.is_set():
+                    self._cond.wait()
+                if not self._queue:
+                    return
+                batch = list(self._queue)
+                self._queue.clear()
+            yield from batch
+
+    def health(self) -> list[ImuHealth]:
+        """Per-IMU health from the reader (16 entries)."""
+        return self.reader.health()
+
+    def close(self) -> None:
+        """Stop the ports and threads; ``frames()`` ends after the queued frames. Idempotent."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self.reader.stop()
+        if self._ticker is not None:
+            self._ticker.join()
+        with self._cond:
+            self._cond.notify_all()
+
+    def _on_sample(self, sample: ImuSample) -> None:
+        with self._cond:
+            frames = self.sync.push(sample)
+            if frames:
+                self._enqueue(frames)
+
+    def _tick(self) -> None:
+        period_s = 1.0 / self.config.rate_hz
+        while not self._closed.wait(period_s):
+            with self._cond:
+                frames = self.sync.flush(time.monotonic_ns())
+                if frames:
+                    self._enqueue(frames)
+
+    def _enqueue(self, frames: list[GloveFrame]) -> None:
+        queue = self._queue
+        queue.extend(frames)
+        excess = len(queue) - self._queue_size
+        if excess > 0:
+            for _ in range(excess):
+                queue.popleft()
+            self.frames_dropped += excess
+        self._cond.notify()
