@@ -271,12 +271,16 @@ class SerialGloveReader:
 
     @staticmethod
     def _sample(port: _Port, imu: int, rec: Hi229Record, host_ns: int) -> ImuSample | None:
+        if rec.timestamp_ms is None:
+            return None
+        # Unwrap before judging the payload: an unusable sample still marks its slot as received.
+        device_ns = port.device_time_ns(rec.timestamp_ms)
         quat = rec.quat
-        if quat is None or rec.timestamp_ms is None or not np.isfinite(quat).all():
+        if quat is None or not np.isfinite(quat).all():
             return None
         return ImuSample(
             imu=imu,
-            device_time_ns=port.device_time_ns(rec.timestamp_ms),
+            device_time_ns=device_ns,
             host_time_ns=host_ns,
             seq=port.samples,
             quat=quat,

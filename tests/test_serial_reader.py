@@ -1,0 +1,291 @@
+"""SerialGloveReader and SerialGloveSource over real pty pairs and a local TCP server."""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.datamodel import NUM_IMUS, ImuSample, ImuStatus
+from fsglove_sdk.driver.config import GloveConfig, PortConfig, SyncConfig
+from fsglove_sdk.driver.serial_reader import SerialGloveReader
+from fsglove_sdk.driver.source import SerialGloveSource
+from fsglove_sdk.protocol.hi229 import encode_imusol
+
+sys.path.insert(0, str(Path(__file__).parent))
+from ptys import PtyPair, point_link  # noqa: E402
+
+RATE = 100
+PERIOD_MS = 10
+
+
+def glove_config(urls: list[str], imus: list[int], **sync) -> GloveConfig:
+    return GloveConfig(
+        glove_id="test-glove",
+        hand="right",
+        rate_hz=RATE,
+        baud=115200,
+        mode="9axis",
+        sync=SyncConfig(**sync) if sync else SyncConfig(),
+        ports=tuple(PortConfig(url=u, imu=k) for u, k in zip(urls, imus)),
+        source="test",
+    )
+
+
+def wait_for(predicate, timeout_s: float = 3.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def quat_for(k: int, n: int) -> np.ndarray:
+    a = 0.001 * n + 0.1 * k
+    return np.array([np.cos(a), np.sin(a), 0.0, 0.0])
+
+
+class TickWriter(threading.Thread):
+    """Writes frame ``n`` of every IMU each 10 ms, on an absolute schedule."""
+
+    def __init__(self, ptys, imus, bases, n_ticks, skip=frozenset(), corrupt=frozenset()):
+        super().__init__(daemon=True)
+        self.ptys, self.imus, self.bases = ptys, imus, bases
+        self.n_ticks, self.skip, self.corrupt = n_ticks, skip, corrupt
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        for n in range(self.n_ticks):
+            delay = t0 + n * PERIOD_MS / 1000 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            for pty, k in zip(self.ptys, self.imus):
+                if (k, n) in self.skip:
+                    continue
+                ts = (self.bases[k] + n * PERIOD_MS) % (1 << 32)
+                # The id byte deliberately disagrees with the config: the port decides the index.
+                frame = bytearray(encode_imusol(200 + k, ts, quat_for(k, n), gyro=(k, -n, 0.5)))
+                if (k, n) in self.corrupt:
+                    frame[6 + 30] ^= 0x40
+                pty.write(bytes(frame))
+
+
+def test_source_over_16_ptys_flags_exactly_the_lost_samples():
+    rng = np.random.default_rng(1234)
+    n_ticks = 300  # 3 s at 100 Hz
+    imus = [12, 7, 0, 9, 10, 6, 8, 11, 4, 13, 5, 15, 2, 1, 14, 3]
+    bases = {k: int(rng.integers(0, 1 << 31)) for k in range(NUM_IMUS)}
+    bases[3] = (1 << 32) - 1500  # wraps after 1.5 s
+    inner = [(k, n) for k in range(NUM_IMUS) for n in range(5, n_ticks - 5)]
+    lost = rng.random(len(inner)) < 0.01
+    skip = {kn for kn, x in zip(inner, lost) if x}
+    pool = [kn for kn in inner if kn not in skip]
+    corrupt = {pool[i] for i in rng.choice(len(pool), 6, replace=False)}
+    missing = skip | corrupt
+
+    ptys = [PtyPair() for _ in range(NUM_IMUS)]
+    try:
+        source = SerialGloveSource(glove_config([p.path for p in ptys], imus))
+        assert wait_for(lambda: all(h.connected for h in source.health()))
+        writer = TickWriter(ptys, imus, bases, n_ticks, skip, corrupt)
+        writer.start()
+        threading.Thread(target=lambda: (writer.join(), time.sleep(0.5), source.close()), daemon=True).start()
+        frames = list(source.frames())
+        health = source.health()
+    finally:
+        source.close()
+        for p in ptys:
+            p.close()
+
+    by_tick = {}
+    for f in frames:
+        for k in np.flatnonzero(f.fresh):
+            assert f.samples[k].imu == k and f.samples[k].status == ImuStatus.OK
+        if not f.fresh.any():
+            continue  # the stream ended: the grid runs on until the IMUs are MISSING
+        ticks = {(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
+        assert len(ticks) == 1, f"frame {f.seq} mixes ticks {sorted(ticks)}"
+        (n,) = ticks
+        assert n not in by_tick
+        by_tick[n] = f
+
+    assert len(by_tick) >= 0.99 * n_ticks
+    for n, f in by_tick.items():
+        expect = {k for k in range(NUM_IMUS) if (k, n) in missing}
+        assert set(np.flatnonzero(~f.fresh).tolist()) == expect, f"tick {n}"
+        for k in np.flatnonzero(f.fresh):
+            s = f.samples[k]
+            assert np.allclose(s.quat, quat_for(k, n), atol=1e-6)
+            assert np.allclose(s.gyro, (k, -n, 0.5), atol=1e-4)
+        for k in expect:
+            held = max(m for m in range(n) if (k, m) not in missing)
+            assert f.samples[k].status == ImuStatus.STALE
+            assert np.allclose(f.samples[k].quat, quat_for(k, held), atol=1e-6)
+    device_times = sorted(f.samples[3].device_time_ns for f in by_tick.values() if f.fresh[3])
+    assert device_times[-1] > (1 << 32) * 1_000_000  # unwrapped past the u32 ms counter
+    assert np.all(np.diff(device_times) > 0)
+
+    assert sum(h.crc_errors for h in health) == len(corrupt)
+    for h in health:
+        assert h.crc_errors == sum(1 for k, _ in corrupt if k == h.imu)
+        assert h.gaps == sum(1 for k, _ in missing if k == h.imu)
+        assert h.frames == n_ticks - h.gaps
+        assert h.port == ptys[imus.index(h.imu)].path
+    assert source.frames_dropped == 0
+
+
+def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):
+    link = str(tmp_path / "ttyIMU5")
+    pty = PtyPair()
+    point_link(link, pty.path)
+    got: list[ImuSample] = []
+    reader = SerialGloveReader(glove_config([link], [5]), got.append, backoff_s=(0.02, 0.1))
+    state = {"pty": pty, "run": True}
+
+    def write_forever():
+        n = 0
+        while state["run"]:
+            try:
+                state["pty"].write(encode_imusol(1, n * PERIOD_MS, quat_for(5, n)))
+            except OSError:
+                pass
+            n += 1
+            time.sleep(PERIOD_MS / 1000)
+
+    writer = threading.Thread(target=write_forever, daemon=True)
+    with reader:
+        writer.start()
+        assert wait_for(lambda: len(got) >= 10)
+        before = reader.health()[5]
+        assert before.connected and before.reconnects == 0 and before.last_error == ""
+
+        old = state["pty"]
+        state["pty"] = PtyPair()  # the device comes back under a new node, not yet linked
+        old.close()
+        assert wait_for(lambda: not reader.health()[5].connected)
+        down = reader.health()[5]
+        assert down.last_error and link in down.last_error
+        time.sleep(0.2)
+        assert not reader.health()[5].connected  # still gone: reopen attempts fail
+
+        point_link(link, state["pty"].path)
+        count = len(got)
+        assert wait_for(lambda: reader.health()[5].connected and len(got) > count + 10)
+        up = reader.health()[5]
+        assert up.reconnects >= 1
+        assert up.rate_hz > 0
+        state["run"] = False
+    writer.join()
+    state["pty"].close()
+    assert all(s.imu == 5 for s in got)
+    assert [s.seq for s in got] == list(range(len(got)))
+
+
+class FrameServer:
+    """A TCP server that streams IMUSOL frames to each client until stopped."""
+
+    def __init__(self, port: int = 0) -> None:
+        self.sock = socket.create_server(("127.0.0.1", port))
+        self.port = self.sock.getsockname()[1]
+        self.stop_flag = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        self.sock.settimeout(0.05)
+        n = 0
+        while not self.stop_flag.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                while not self.stop_flag.is_set():
+                    try:
+                        conn.sendall(encode_imusol(0, n * PERIOD_MS, quat_for(2, n)))
+                    except OSError:
+                        break
+                    n += 1
+                    time.sleep(PERIOD_MS / 1000)
+
+    def close(self) -> None:
+        self.stop_flag.set()
+        self.thread.join()
+        self.sock.close()
+
+
+def test_reader_recovers_when_a_tcp_device_restarts():
+    server = FrameServer()
+    port = server.port
+    got: list[ImuSample] = []
+    reader = SerialGloveReader(glove_config([f"socket://127.0.0.1:{port}"], [2]), got.append, backoff_s=(0.02, 0.1))
+    with reader:
+        assert wait_for(lambda: len(got) >= 10)
+        server.close()
+        assert wait_for(lambda: not reader.health()[2].connected)
+        assert "socket" in reader.health()[2].last_error or "127.0.0.1" in reader.health()[2].last_error
+        time.sleep(0.15)
+        server = FrameServer(port)
+        count = len(got)
+        assert wait_for(lambda: len(got) > count + 10)
+        assert reader.health()[2].reconnects >= 1 and reader.health()[2].connected
+    server.close()
+
+
+def test_invalid_records_are_counted_and_skipped_and_gaps_detected():
+    pty = PtyPair()
+    got: list[ImuSample] = []
+    try:
+        with SerialGloveReader(glove_config([pty.path], [9]), got.append) as reader:
+            assert wait_for(lambda: reader.health()[9].connected)
+            data = b"".join(
+                [
+                    encode_imusol(9, 100, (1, 0, 0, 0)),
+                    b"\x00garbage\x5a",
+                    encode_imusol(9, 110, (float("nan"), 0, 0, 0), euler=(0, 0, 0)),
+                    encode_imusol(9, 140, (1, 0, 0, 0)),  # 120 and 130 never came
+                ]
+            )
+            pty.write(data)
+            assert wait_for(lambda: reader.health()[9].frames == 2)
+            h = reader.health()[9]
+            assert reader.invalid_records() == {9: 1}
+            assert h.bytes_skipped == 9 and h.crc_errors == 0
+            assert h.gaps == 2  # 110 was received (if unusable); 120 and 130 are missing
+            assert [s.device_time_ns for s in got] == [100_000_000, 140_000_000]
+    finally:
+        pty.close()
+
+
+def test_stop_is_idempotent_and_unreachable_port_is_reported():
+    reader = SerialGloveReader(glove_config(["/dev/does-not-exist-fsglove"], [0]), backoff_s=(0.02, 0.05))
+    reader.start()
+    assert wait_for(lambda: reader.health()[0].last_error != "")
+    h = reader.health()
+    assert not h[0].connected and "/dev/does-not-exist-fsglove" in h[0].last_error
+    assert all(not x.connected and x.port == "" for x in h[1:])
+    reader.stop()
+    reader.stop()
+    assert not reader.running
+
+
+def test_serial_source_from_spec_names_the_problem(tmp_path):
+    with pytest.raises(ValueError, match="needs a config"):
+        SerialGloveSource.from_spec("")
+    with pytest.raises(ValueError, match=str(tmp_path / "nope.toml")):
+        SerialGloveSource.from_spec(str(tmp_path / "nope.toml"))
+    src = SerialGloveSource.from_spec("right")
+    try:
+        assert [p.imu for p in src.config.ports][:3] == [12, 7, 0]
+        assert len(src.health()) == NUM_IMUS
+    finally:
+        src.close()
+    assert list(src.frames()) == []
+    assert os.path.basename(src.config.source) == "right.toml"
