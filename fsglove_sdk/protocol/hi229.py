@@ -122,6 +122,12 @@ def _arrays_equal(a: np.ndarray | None, b: np.ndarray | None) -> bool:
     return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
 
 
+def _floats_equal(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a == b or (a != a and b != b)
+
+
 @dataclass(slots=True, eq=False)
 class Hi229Record:
     """One IMU's data decoded from one frame (a 0x62 gateway frame yields several).
@@ -141,7 +147,7 @@ class Hi229Record:
         gyro: ``(3,)`` angular velocity, body frame, deg/s.
         mag: ``(3,)`` magnetic field, body frame, µT.
         euler: ``(3,)`` roll, pitch, yaw, deg, with ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
-        pressure: Barometric pressure as sent (f32).
+        pressure: Barometric pressure, Pa, as sent (f32).
         tags: Item tags this record was decoded from, in payload order.
     """
 
@@ -161,10 +167,7 @@ class Hi229Record:
             return NotImplemented
         if (self.imu_id, self.timestamp_ms, self.tags) != (other.imu_id, other.timestamp_ms, other.tags):
             return False
-        if self.pressure is None or other.pressure is None:
-            if self.pressure is not other.pressure:
-                return False
-        elif not (self.pressure == other.pressure or (self.pressure != self.pressure and other.pressure != other.pressure)):
+        if not _floats_equal(self.pressure, other.pressure):
             return False
         return all(
             _arrays_equal(a, b)
