@@ -251,11 +251,17 @@ class SimulatedGlove:
         self._produced += n
         return ticks
 
+    def open(self) -> "SimulatedGlove":
+        """Create the 16 pty pairs without streaming yet (so readers can open them first). Returns ``self``."""
+        if not self._ports:
+            self._ports = [PtyPort() for _ in range(NUM_IMUS)]
+        return self
+
     def start(self) -> "SimulatedGlove":
-        """Open the 16 pty pairs and start streaming at real time. Returns ``self``."""
-        if self._ports:
+        """Open the ports if needed and start streaming at real time. Returns ``self``."""
+        if self._threads:
             raise RuntimeError("SimulatedGlove.start: already started")
-        self._ports = [PtyPort() for _ in range(NUM_IMUS)]
+        self.open()
         first = self._produce()
         if self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz:
             while ticks := self._produce():
@@ -334,7 +340,7 @@ class SimulatedGlove:
     def config(self, sync: SyncConfig | None = None) -> GloveConfig:
         """A ``GloveConfig`` for the running glove's ports (port → IMU map shuffled per seed)."""
         if not self._ports:
-            raise RuntimeError("SimulatedGlove.config: start() the glove first, the ports do not exist yet")
+            raise RuntimeError("SimulatedGlove.config: open() or start() the glove first, the ports do not exist yet")
         return GloveConfig(
             glove_id=self.glove_id, hand=self.hand, rate_hz=self.rate_hz, baud=required_baud(self.rate_hz) or 921600,
             mode="9axis", sync=sync or SyncConfig(),

@@ -1,0 +1,119 @@
+"""The ``sim`` source: a simulated glove on ptys, read through the real serial driver."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+from fsglove_sdk.datamodel import GloveFrame, HandSide, ImuHealth
+from fsglove_sdk.driver.config import SyncConfig
+from fsglove_sdk.driver.source import SerialGloveSource
+from fsglove_sdk.plugin_api import Source
+from fsglove_sdk.sim.glove import SimulatedGlove
+from fsglove_sdk.sim.ground_truth import GroundTruth
+from fsglove_sdk.sim.imu_model import NoiseProfile
+
+_SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str}
+
+
+class SimulatedGloveSource(Source):
+    """Frames of a ``SimulatedGlove`` as the ``SerialGloveSource`` decodes and synchronizes them.
+
+    The glove streams on 16 pty pairs; the serial driver opens them by path, so every
+    frame passes through the real codec, reader threads and synchronizer. A finite run
+    ends ``frames()`` once the glove has written its last tick and the synchronizer had
+    time to release the last frame.
+
+    Args:
+        hand: ``"right"`` or ``"left"``.
+        seed: Seed of the whole simulation.
+        rate_hz: Frame rate, Hz.
+        duration_s: Length of the run, ``None`` for endless.
+        profile: Noise profile name or ``NoiseProfile``.
+        sync: Synchronizer settings for the driver (config defaults if ``None``).
+        connect_timeout_s: How long to wait for the driver to open every port before
+            streaming starts (so the first tick already reaches it).
+    """
+
+    name = "sim"
+    description = "simulated glove on virtual serial ports, read by the serial driver"
+
+    def __init__(
+        self,
+        hand: HandSide | str = HandSide.RIGHT,
+        seed: int = 0,
+        rate_hz: int = 100,
+        duration_s: float | None = None,
+        profile: "str | NoiseProfile" = "hi229",
+        sync: SyncConfig | None = None,
+        connect_timeout_s: float = 5.0,
+    ) -> None:
+        self.glove = SimulatedGlove(hand=hand, rate_hz=rate_hz, seed=seed, profile=profile, duration_s=duration_s)
+        self.glove.open()
+        try:
+            self.serial = SerialGloveSource(self.glove.config(sync))
+            self._wait_connected(connect_timeout_s)
+            self.glove.start()
+        except BaseException:
+            if hasattr(self, "serial"):
+                self.serial.close()
+            self.glove.stop()
+            raise
+        self._closed = threading.Event()
+        self._watcher = threading.Thread(target=self._close_when_done, name="fsglove-sim-watch", daemon=True)
+        self._watcher.start()
+
+    @classmethod
+    def from_spec(cls, spec: str) -> "SimulatedGloveSource":
+        """``""``, ``"left"``, ``"right,seed=3,rate=100,duration=10,profile=hi229"``."""
+        kwargs: dict[str, object] = {}
+        for i, part in enumerate(p.strip() for p in spec.split(",") if p.strip()):
+            key, eq, value = part.partition("=")
+            if not eq and i == 0:
+                kwargs["hand"] = HandSide.parse(part)
+                continue
+            if key not in _SPEC_KEYS:
+                raise ValueError(f"sim source: unknown option {key!r} in {spec!r}; use hand first, then {sorted(_SPEC_KEYS)}")
+            try:
+                kwargs[{"rate": "rate_hz", "duration": "duration_s"}.get(key, key)] = _SPEC_KEYS[key](value)
+            except ValueError:
+                raise ValueError(f"sim source: {key}={value!r} is not a valid {_SPEC_KEYS[key].__name__}") from None
+        return cls(**kwargs)  # type: ignore[arg-type]
+
+    def _wait_connected(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not all(h.connected for h in self.serial.health()):
+            if time.monotonic() > deadline:
+                down = [h.port for h in self.serial.health() if not h.connected]
+                raise TimeoutError(f"sim source: the serial driver did not open {down} within {timeout_s:g} s")
+            time.sleep(0.01)
+
+    @property
+    def ground_truth(self) -> GroundTruth:
+        """The truth behind every tick the glove wrote (keyed by host write time)."""
+        return self.glove.ground_truth
+
+    def _close_when_done(self) -> None:
+        while not self._closed.is_set():
+            if self.glove.wait(0.1):
+                # Let the last frame reach its synchronizer deadline before ending the stream.
+                cfg = self.serial.config
+                self._closed.wait(3 / cfg.rate_hz + (cfg.sync.slop_ms + cfg.sync.latency_ms) / 1000.0 + 0.1)
+                self.serial.close()
+                return
+
+    def frames(self) -> Iterator[GloveFrame]:
+        """Synchronized frames from the driver; ends when the run is over or the source is closed."""
+        return self.serial.frames()
+
+    def health(self) -> list[ImuHealth]:
+        """Per-IMU health from the serial driver."""
+        return self.serial.health()
+
+    def close(self) -> None:
+        """Stop the driver and the glove. Idempotent."""
+        self._closed.set()
+        self.serial.close()
+        self.glove.stop()
+        self._watcher.join(timeout=2.0)
