@@ -1,0 +1,132 @@
+"""NTP-style clock offset estimation between a client ("local") and a server ("remote").
+
+One exchange gives four timestamps: ``t1`` local send, ``t2`` remote receive,
+``t3`` remote transmit, ``t4`` local receive. With symmetric path delays the
+offset ``local - remote`` is ``((t1 - t2) + (t4 - t3)) / 2`` and the round trip
+``(t4 - t1) - (t3 - t2)``; asymmetry errs by at most half the round trip, so
+exchanges with the smallest round trip are the trustworthy ones.
+
+The estimator keeps a window of exchanges, selects the lowest-delay fraction,
+and fits ``offset(t) = a + b (t - t_ref)`` through them with the Theil–Sen
+estimator (median of pairwise slopes, median intercept), which tracks drift
+and shrugs off the occasional bad point. With too short a time span it uses
+the median offset and no drift.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class ClockExchange:
+    """One four-timestamp exchange, ns; ``t1``/``t4`` on the local clock, ``t2``/``t3`` on the remote."""
+
+    t1: int
+    t2: int
+    t3: int
+    t4: int
+
+    @property
+    def offset_ns(self) -> float:
+        """``local - remote`` estimate from this exchange, ns."""
+        return ((self.t1 - self.t2) + (self.t4 - self.t3)) / 2.0
+
+    @property
+    def delay_ns(self) -> int:
+        """Round-trip network delay (server processing time excluded), ns."""
+        return (self.t4 - self.t1) - (self.t3 - self.t2)
+
+
+class ClockOffsetEstimator:
+    """Robust offset and drift of the remote clock as seen from the local one.
+
+    Args:
+        window: Exchanges kept.
+        best_fraction: Share of the window, lowest round trip first, used for the fit.
+        min_points: Fewest selected exchanges used (when the window holds that many).
+        min_drift_span_ns: Local-time span of the selected exchanges needed before drift is fitted.
+    """
+
+    def __init__(
+        self,
+        window: int = 64,
+        best_fraction: float = 0.25,
+        min_points: int = 4,
+        min_drift_span_ns: int = 5_000_000_000,
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        if not 0.0 < best_fraction <= 1.0:
+            raise ValueError(f"best_fraction must be in (0, 1], got {best_fraction}")
+        self._window: deque[ClockExchange] = deque(maxlen=window)
+        self._best_fraction = best_fraction
+        self._min_points = max(1, min_points)
+        self._min_span = min_drift_span_ns
+        self._a = 0.0
+        self._b = 0.0
+        self._t_ref = 0
+        self.rejected = 0
+        """Exchanges refused as impossible (negative round trip or remote time running backwards)."""
+
+    @property
+    def ready(self) -> bool:
+        """True once at least one exchange was accepted."""
+        return bool(self._window)
+
+    @property
+    def samples(self) -> int:
+        return len(self._window)
+
+    def add(self, t1: int, t2: int, t3: int, t4: int) -> bool:
+        """Record one exchange; returns False (and counts it) when the timestamps are impossible."""
+        ex = ClockExchange(int(t1), int(t2), int(t3), int(t4))
+        if ex.t4 < ex.t1 or ex.t3 < ex.t2 or ex.delay_ns < 0:
+            self.rejected += 1
+            return False
+        self._window.append(ex)
+        self._refit()
+        return True
+
+    def offset_at(self, local_ns: int) -> int:
+        """Estimated ``local - remote`` offset at local time ``local_ns``, ns (0 before any exchange)."""
+        return int(round(self._a + self._b * (local_ns - self._t_ref)))
+
+    def to_local(self, remote_ns: int, local_now_ns: int) -> int:
+        """Remote time ``remote_ns`` on the local clock, using the offset at ``local_now_ns``."""
+        return remote_ns + self.offset_at(local_now_ns)
+
+    @property
+    def drift_ppm(self) -> float:
+        """Rate of the offset, µs per s (positive: the remote clock runs slow)."""
+        return self._b * 1e6
+
+    @property
+    def min_delay_ns(self) -> int:
+        """Smallest round trip in the window, ns (0 before any exchange)."""
+        return min((e.delay_ns for e in self._window), default=0)
+
+    @property
+    def error_bound_ns(self) -> int:
+        """Half the smallest round trip: the worst offset error of the best exchange, ns."""
+        return self.min_delay_ns // 2
+
+    def _refit(self) -> None:
+        exs = sorted(self._window, key=lambda e: e.delay_ns)
+        n = min(len(exs), max(self._min_points, int(round(len(exs) * self._best_fraction))))
+        best = exs[:n]
+        t = np.array([e.t4 for e in best], dtype=np.float64)
+        off = np.array([e.offset_ns for e in best], dtype=np.float64)
+        self._t_ref = int(np.median(t))
+        dt = t - self._t_ref
+        if n >= 3 and dt.max() - dt.min() >= self._min_span:
+            i, j = np.triu_indices(n, k=1)
+            keep = dt[j] != dt[i]
+            slopes = (off[j] - off[i])[keep] / (dt[j] - dt[i])[keep]
+            self._b = float(np.median(slopes)) if slopes.size else 0.0
+        else:
+            self._b = 0.0
+        self._a = float(np.median(off - self._b * dt))
