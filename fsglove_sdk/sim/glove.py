@@ -52,14 +52,16 @@ def encode_sync_free(imu: int, timestamp_ms: int, quat: np.ndarray, acc: np.ndar
     """An 82-byte 0x91 frame with no ``5A A5`` after its start, and the quaternion it carries.
 
     Values are scaled by ``1 + k·2e-7`` (and the pressure field set to ``k/100``) for the
-    first ``k`` that gives a clean frame.
+    first ``k`` that gives a clean frame. When the pattern sits in the id or timestamp,
+    which are never altered, the plain frame is returned as it is (``corrupt_frame`` then
+    declines to corrupt it).
     """
-    for k in range(64):
+    for k in range(16):
         s = 1.0 + k * 2e-7
         frame = encode_imusol(imu, timestamp_ms, quat * s, acc * s, gyro * s, mag * s, euler * s, k / 100.0)
         if frame.find(SYNC, 1) < 0:
             return frame, quat * s
-    raise RuntimeError(f"could not encode IMU {imu} frame at {timestamp_ms} ms without an inner sync pattern")
+    return encode_imusol(imu, timestamp_ms, quat, acc, gyro, mag, euler), quat
 
 
 def corrupt_frame(frame: bytes, rng: np.random.Generator, tries: int = 32) -> bytes | None:

@@ -1,0 +1,150 @@
+import os
+import select
+import time
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.driver.config import load_config
+from fsglove_sdk.protocol.hi229 import SYNC, Hi229Decoder, encode_imusol
+from fsglove_sdk.sim.glove import SimulatedGlove, corrupt_frame, encode_sync_free
+from fsglove_sdk.sim.ground_truth import CORRUPTED, DROPPED, SENT, GroundTruth
+from fsglove_sdk.sim.motion import static_pose
+
+
+def _read_all(fds, decoders, records, until):
+    while time.monotonic() < until:
+        ready, _, _ = select.select(fds, [], [], 0.05)
+        for fd in ready:
+            k = fds.index(fd)
+            records[k] += decoders[k].feed(os.read(fd, 65536))
+
+
+def test_pty_frames_decode_to_ground_truth(tmp_path):
+    glove = SimulatedGlove(seed=5, duration_s=1.5, rate_hz=100).open()
+    fds = [os.open(p, os.O_RDONLY | os.O_NONBLOCK) for p in glove.port_paths]
+    decoders = [Hi229Decoder() for _ in fds]
+    records = [[] for _ in fds]
+    try:
+        glove.start()
+        _read_all(fds, decoders, records, time.monotonic() + 1.5)
+        assert glove.wait(2.0)
+        _read_all(fds, decoders, records, time.monotonic() + 0.2)
+    finally:
+        for fd in fds:
+            os.close(fd)
+        glove.stop()
+    gt = glove.ground_truth.arrays()
+    assert len(gt["frame_index"]) == 150
+    for port, imu in enumerate(glove.port_imus):
+        sent = np.flatnonzero(gt["events"][:, imu] == SENT)
+        recs = records[port]
+        assert [r.imu_id for r in recs] == [imu] * len(sent)
+        np.testing.assert_array_equal([r.timestamp_ms for r in recs], gt["device_time_ms"][sent, imu])
+        np.testing.assert_allclose(np.stack([r.quat for r in recs]), gt["quat"][sent, imu], atol=1e-6)
+        assert decoders[port].crc_errors == np.count_nonzero(gt["events"][:, imu] == CORRUPTED)
+    # Ticks follow the real-time schedule (10 ms) on average.
+    span = (gt["host_time_ns"][-1] - gt["host_time_ns"][0]) / 1e6
+    assert 1480 < span < 1600
+    truth = glove.ground_truth
+    hit = truth.lookup(int(gt["host_time_ns"][40]) + 2_000_000, 5_000_000)
+    assert hit is not None and hit.frame_index == 40
+    assert truth.lookup(int(gt["host_time_ns"][-1]) + 50_000_000, 5_000_000) is None
+
+
+def test_device_clocks_are_per_imu_with_bounded_jitter(tmp_path):
+    glove = SimulatedGlove(seed=2, duration_s=3.0)
+    gt = glove.render_to_files(tmp_path).arrays()
+    ts = gt["device_time_ms"].astype(np.int64)
+    nominal = np.arange(len(ts))[:, None] * 10 + glove.wearing.clock_offset_ms
+    assert np.abs(ts - nominal).max() == 1
+    assert len(set(ts[0].tolist())) > 8  # independent clocks
+
+
+def test_render_to_files_and_ground_truth_round_trip(tmp_path):
+    truth = SimulatedGlove(seed=9, duration_s=4.0).render_to_files(tmp_path / "a")
+    again = SimulatedGlove(seed=9, duration_s=4.0).render_to_files(tmp_path / "b")
+    for p in range(16):
+        a = (tmp_path / "a" / f"port_{p:02d}.bin").read_bytes()
+        assert a == (tmp_path / "b" / f"port_{p:02d}.bin").read_bytes()
+        imu = truth.port_imus[p]
+        events = truth.arrays()["events"][:, imu]
+        dec = Hi229Decoder()
+        recs = dec.feed(a)
+        assert len(recs) == np.count_nonzero(events == SENT)
+        assert dec.crc_errors == np.count_nonzero(events == CORRUPTED)
+        assert len(a) == 82 * np.count_nonzero(events != DROPPED)
+    other = SimulatedGlove(seed=10, duration_s=4.0).render_to_files(tmp_path / "c")
+    assert not np.array_equal(other.arrays()["quat"], truth.arrays()["quat"])
+    loaded = GroundTruth.load(tmp_path / "a" / "ground_truth.npz")
+    for key, value in truth.arrays().items():
+        np.testing.assert_array_equal(loaded.arrays()[key], value)
+    np.testing.assert_array_equal(loaded.wearing.link_R_imu, truth.wearing.link_R_imu)
+    np.testing.assert_array_equal(loaded.port_imus, truth.port_imus)
+    assert again.event_counts() == truth.event_counts()
+
+
+def test_ground_truth_load_names_bad_file(tmp_path):
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="x.npz: not a simulator ground-truth file"):
+        GroundTruth.load(tmp_path / "x.npz")
+
+
+def test_corruption_breaks_crc_once_and_keeps_headers():
+    rng = np.random.default_rng(0)
+    q = np.array([0.5, 0.5, 0.5, 0.5])
+    for k in range(300):
+        frame, _ = encode_sync_free(k % 16, 1000 + k, q, np.zeros(3), np.full(3, k * 0.7), np.zeros(3), np.zeros(3))
+        bad = corrupt_frame(frame, rng)
+        assert bad[:6] == frame[:6] and bad != frame
+        assert bad.find(SYNC, 1) < 0
+        dec = Hi229Decoder()
+        good_next = encode_imusol(1, 5, q)
+        recs = dec.feed(bad + good_next)
+        assert dec.crc_errors == 1 and len(recs) == 1 and recs[0].timestamp_ms == 5
+
+
+def test_sync_free_encoding_nudges_only_when_needed():
+    # A quaternion whose float32 bytes contain 5A A5 (0xA55A as the low half of a float).
+    value = np.frombuffer(bytes([0x5A, 0xA5, 0x00, 0x3F]), "<f4")[0]
+    q = np.array([value, 0.0, 0.0, 0.0], dtype=float)
+    assert encode_imusol(0, 0, q).find(SYNC, 1) > 0
+    frame, sent = encode_sync_free(0, 0, q, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    assert frame.find(SYNC, 1) < 0
+    assert 0 < abs(sent[0] - q[0]) < 1e-5
+    # A timestamp carrying the pattern is never altered, and such a frame is never corrupted.
+    frame, sent = encode_sync_free(0, 0x4FA55A, q, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    assert frame.find(SYNC, 1) == 12 and sent is q
+    assert corrupt_frame(frame, np.random.default_rng(0)) is None
+
+
+def test_config_maps_ports_to_imus(tmp_path):
+    glove = SimulatedGlove(seed=4, hand="left").open()
+    try:
+        path = glove.write_config(tmp_path / "glove.toml")
+        cfg = load_config(path)
+        assert cfg.hand.value == "left" and cfg.rate_hz == 100 and cfg.baud == 115200
+        assert [p.url for p in cfg.ports] == glove.port_paths
+        assert sorted(p.imu for p in cfg.ports) == list(range(16))
+        assert [p.imu for p in cfg.ports] != list(range(16))
+        assert all(os.path.exists(p) for p in glove.port_paths)
+    finally:
+        glove.stop()
+
+
+def test_played_motion_bounds_the_run(tmp_path):
+    motion = static_pose(np.zeros((16, 3)), 0.5, 100.0)
+    truth = SimulatedGlove(seed=1, motion=motion, profile="ideal").render_to_files(tmp_path)
+    gt = truth.arrays()
+    assert len(gt["frame_index"]) == 50
+    np.testing.assert_allclose(gt["model_R_link"], np.broadcast_to(np.eye(3), gt["model_R_link"].shape))
+    assert truth.event_counts()["sent"] == 50 * 16
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="rate_hz"):
+        SimulatedGlove(rate_hz=0)
+    with pytest.raises(ValueError, match="unknown noise profile"):
+        SimulatedGlove(profile="nope")
+    with pytest.raises(RuntimeError, match="open\\(\\) or start\\(\\)"):
+        SimulatedGlove().config()
