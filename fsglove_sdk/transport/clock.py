@@ -130,3 +130,39 @@ class ClockOffsetEstimator:
         else:
             self._b = 0.0
         self._a = float(np.median(off - self._b * dt))
+
+
+class OneWayOffsetEstimator:
+    """``local - remote`` offset from one-way messages: the sliding-window minimum of ``local_receive - remote_send``.
+
+    Without a reply path the network delay cannot be separated from the offset, so the
+    estimate includes the smallest one-way delay in the window (on a LAN, well under a
+    millisecond). The window lets it follow a remote clock that steps (NTP slews on the Pi).
+
+    Args:
+        window_ns: Local-time span the minimum is taken over, ns.
+    """
+
+    def __init__(self, window_ns: int = 10_000_000_000) -> None:
+        self._window_ns = window_ns
+        self._mins: deque[tuple[int, int]] = deque()  # (local time, value), values increasing
+
+    @property
+    def ready(self) -> bool:
+        return bool(self._mins)
+
+    def add(self, remote_ns: int, local_ns: int) -> int:
+        """Record one message sent at ``remote_ns`` and received at ``local_ns``; returns the offset."""
+        value = local_ns - remote_ns
+        mins = self._mins
+        while mins and mins[-1][1] >= value:
+            mins.pop()
+        mins.append((local_ns, value))
+        while mins[0][0] < local_ns - self._window_ns:
+            mins.popleft()
+        return mins[0][1]
+
+    @property
+    def offset_ns(self) -> int:
+        """Current estimate, ns (0 before any message)."""
+        return self._mins[0][1] if self._mins else 0
