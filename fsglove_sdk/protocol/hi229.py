@@ -308,7 +308,7 @@ class Hi229Decoder:
                     blocks = list(range(first, first + IMUSOL_SIZE * buf[p + 2], IMUSOL_SIZE))
                     size = GWSOL_HEADER_SIZE + IMUSOL_SIZE * len(blocks)
                 else:
-                    size = GWSOL_HEADER_SIZE
+                    blocks, size = [], GWSOL_HEADER_SIZE
                 if p + size > end:
                     self.truncated_items += 1
                     break
