@@ -114,7 +114,7 @@ def test_sync_free_encoding_nudges_only_when_needed():
     assert 0 < abs(sent[0] - q[0]) < 1e-5
     # A timestamp carrying the pattern is never altered, and such a frame is never corrupted.
     frame, sent = encode_sync_free(0, 0x4FA55A, q, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
-    assert frame.find(SYNC, 1) == 12 and sent is q
+    assert frame.find(SYNC, 1) == 14 and sent is q  # 6-byte header + timestamp at +8
     assert corrupt_frame(frame, np.random.default_rng(0)) is None
 
 
