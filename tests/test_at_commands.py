@@ -120,3 +120,48 @@ def test_scan_noise_is_not_frames():
         result = scan_port(pty.path, bauds=(115200,), listen_s=0.3)
         writer.join()
     assert result.answer == "noise" and result.frames == 0 and result.bytes_read == 3000 and result.baud is None
+
+
+def test_cli_setup_and_scan_over_a_pty(tmp_path, capsys):
+    from fsglove_sdk.cli.main import main
+    from fsglove_sdk.driver.config import GloveConfig, PortConfig, dump_config
+
+    with PtyPair() as pty:
+        config = tmp_path / "glove.toml"
+        config.write_text(
+            dump_config(GloveConfig("g", "right", 100, 115200, "9axis", ports=(PortConfig(pty.path, 4),)))
+        )
+        device = FakeDevice(pty)
+        device.start()
+        code = main(["imu", "setup", "--config", str(config), "--imu", "4", "--mode", "6axis", "--pause", "0.03"])
+        device.running = False
+        device.join()
+        assert code == 0
+        assert bytes(device.received) == b"".join(setup_sequence(100, 115200, "6axis"))
+        assert "ok" in capsys.readouterr().out
+
+        stop = threading.Event()
+
+        def stream() -> None:
+            n = 0
+            while not stop.is_set():
+                pty.write(encode_imusol(4, 10 * n, (1, 0, 0, 0)))
+                n += 1
+                time.sleep(0.01)
+
+        writer = threading.Thread(target=stream, daemon=True)
+        writer.start()
+        code = main(["imu", "scan", "--config", str(config), "--bauds", "115200", "--listen", "0.3"])
+        stop.set()
+        writer.join()
+    out = capsys.readouterr().out
+    assert code == 0 and "hi229" in out and "100.0" in out
+
+
+def test_cli_setup_errors_are_one_line(capsys):
+    from fsglove_sdk.cli.main import main
+
+    assert main(["imu", "setup", "--port", "loop://", "--rate", "100"]) == 2
+    assert "--baud, --mode" in capsys.readouterr().err
+    assert main(["imu", "setup", "--port", "loop://", "--rate", "200", "--baud", "115200", "--mode", "9axis"]) == 2
+    assert "230400" in capsys.readouterr().err

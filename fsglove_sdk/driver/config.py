@@ -133,6 +133,9 @@ class GloveConfig:
     ports: tuple[PortConfig, ...] = ()
     source: str = "<config>"
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hand", HandSide.parse(self.hand))
+
     def port_baud(self, port: PortConfig) -> int:
         """Line rate for ``port``: its override, else the glove's."""
         return port.baud if port.baud is not None else self.baud
