@@ -62,7 +62,7 @@ class PoseSolverOptions:
     rest_tilt_sigma: float = np.deg2rad(5.0)
     use_functional: bool = True
     use_priors: bool = True
-    max_functional_samples: int = 120
+    max_functional_samples: int = 48
 
 
 @dataclass(frozen=True)
@@ -299,8 +299,8 @@ def solve_pose_calibration(
         x_scale=1.0,
         method="trf",
         max_nfev=60,
-        xtol=1e-10,
-        ftol=1e-10,
+        xtol=1e-6,
+        ftol=1e-6,
     )
     A, C, P = problem.unpack(result.x)
     hold_res = np.linalg.norm(problem.hold_residuals(A, C, P), axis=-1)
