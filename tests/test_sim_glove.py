@@ -148,3 +148,15 @@ def test_bad_arguments_are_named():
         SimulatedGlove(profile="nope")
     with pytest.raises(RuntimeError, match="open\\(\\) or start\\(\\)"):
         SimulatedGlove().config()
+
+
+def test_cli_sim_writes_configs(tmp_path, capsys):
+    from fsglove_sdk.cli.main import main
+
+    assert main(["sim", "--hand", "both", "--duration", "0.3", "--seed", "3", "--config-out", str(tmp_path / "g.toml")]) == 0
+    right, left = load_config(tmp_path / "g_right.toml"), load_config(tmp_path / "g_left.toml")
+    assert (right.hand.value, left.hand.value) == ("right", "left")
+    out = capsys.readouterr().out
+    assert all(p.url in out for p in right.ports + left.ports)
+    assert main(["sim", "--rate", "7"]) == 2
+    assert "--rate 7: not an HI229 rate" in capsys.readouterr().err
