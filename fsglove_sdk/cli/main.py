@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.sim_cmd",
     "fsglove_sdk.cli.imu_cmd",
     "fsglove_sdk.cli.monitor_cmd",
+    "fsglove_sdk.cli.serve_cmd",
     "fsglove_sdk.cli.plugins_cmd",
     "fsglove_sdk.cli.model_cmd",
     "fsglove_sdk.cli.demo_cmd",
