@@ -72,7 +72,7 @@ _MCP_Z_MM = {"index": 25.0, "middle": 6.5, "ring": -11.0, "little": -27.0}
 # Dorsal (y) MCP offsets, mm: the transverse metacarpal arch.
 _MCP_Y_MM = {"index": 0.0, "middle": 1.5, "ring": 0.5, "little": -2.0}
 # Rest splay of each finger in the palm plane, degrees toward +z (thumb side).
-_SPLAY_DEG = {"index": 7.0, "middle": 1.0, "ring": -6.0, "little": -15.0}
+_SPLAY_DEG = {"index": 8.0, "middle": 1.5, "ring": -7.0, "little": -17.0}
 # Finger radii, mm, at MCP, PIP, DIP and the fingertip sphere.
 _RADII_MM = {
     "thumb": (12.5, 10.2, 9.2, 8.4),
@@ -192,7 +192,8 @@ def _segment_sdf(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: float, rb: flo
     h = np.clip(pa @ ba / (ba @ ba), 0.0, 1.0)
     d = pa - h[:, None] * ba
     d[:, 1] /= y_scale
-    return np.linalg.norm(d, axis=1) * min(1.0, y_scale) - (ra + (rb - ra) * h)
+    # Scaling by y_scale (< 1) keeps the value a distance lower bound; the zero set is the ellipse.
+    return (np.linalg.norm(d, axis=1) - (ra + (rb - ra) * h)) * min(1.0, y_scale)
 
 
 def _smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
