@@ -83,3 +83,12 @@ def test_quaternions_match_ground_truth(run):
         np.testing.assert_allclose(np.abs(np.sum(q * gt["quat"][i][fresh], -1)), 1.0, atol=1e-5)
         checked += int(fresh.sum())
     assert checked > 0.9 * NUM_IMUS * len(pairs)
+
+
+def test_spec_errors_are_named():
+    with pytest.raises(ValueError, match="unknown option 'speed'"):
+        SimulatedGloveSource.from_spec("left,speed=3")
+    with pytest.raises(ValueError, match="seed='x' is not a valid int"):
+        SimulatedGloveSource.from_spec("seed=x")
+    with pytest.raises(ValueError, match="hand must be 'right' or 'left'"):
+        SimulatedGloveSource.from_spec("middle")
