@@ -127,17 +127,19 @@ class HandLayer(torch.nn.Module):
         B = R.shape[0]
         dtype = self.v_template.dtype
         R = R.to(dtype)
-        v_shaped = self.v_template.expand(B, -1, -1)
+        # v_shaped stays (V, 3) when the whole batch shares one shape: skinning is then one GEMM.
+        v_shaped = self.v_template
         if betas is not None:
             betas = betas.to(dtype)
-            if betas.dim() == 1:
-                betas = betas.expand(B, -1)
-            s = betas.shape[1]
+            s = betas.shape[-1]
             if s > self.num_betas:
                 raise ValueError(f"betas: model has {self.num_betas} shape coefficients, got {s}")
-            dirs = self.shapedirs.view(-1, self.num_betas)[:, :s]
-            v_shaped = v_shaped + (betas @ dirs.T).view(B, -1, 3)
-        J = torch.einsum("jv,bvc->bjc", self.J_regressor, v_shaped)
+            dirs = self.shapedirs[:, :s]
+            if betas.dim() == 1:
+                v_shaped = v_shaped + (dirs @ betas).view(-1, 3)
+            else:
+                v_shaped = v_shaped + (betas @ dirs.T).view(betas.shape[0], -1, 3)
+        J = torch.matmul(self.J_regressor, v_shaped).expand(B, -1, -1)
         v_posed = v_shaped
         if self.has_posedirs:
             eye = torch.eye(3, dtype=dtype, device=R.device)
@@ -154,15 +156,28 @@ class HandLayer(torch.nn.Module):
             glob_t.append(glob_t[p] + (glob_R[p] @ rel[:, j, :, None])[..., 0])
         world_R = torch.stack(glob_R, dim=1)
         joints = torch.stack(glob_t, dim=1)
-        # Skinning transforms: x ↦ world_R (x − J_rest) + joint.
+        # Stacked skinning affines S[b, j, l, :] with v_h @ S[b, j] = world_R (v − J_rest) + joint.
         t = joints - (world_R @ J[..., None])[..., 0]
-        A = torch.cat([world_R.reshape(B, NUM_JOINTS, 9), t], dim=-1)
-        T = torch.einsum("vj,bjk->bvk", self.weights, A)
-        Rv = T[..., :9].view(B, -1, 3, 3)
-        verts = (Rv @ v_posed[..., None])[..., 0] + T[..., 9:]
+        S = torch.cat([world_R.transpose(-1, -2), t[:, :, None, :]], dim=2)
+        verts = _skin(self.weights, S, v_posed)
         if transl is not None:
             transl = transl.to(dtype).view(B, 1, 3)
             verts = verts + transl
             joints = joints + transl
         kp = torch.cat([joints[:, self._kp_joint_index], verts[:, self.tip_vertices]], dim=1)
         return HandOutput(verts, joints, kp[:, self._kp_order])
+
+
+def _skin(weights: torch.Tensor, S: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """LBS: rest points ``v`` ``(V, 3)`` or ``(B, V, 3)``, affines ``S`` ``(B, 16, 4, 3)`` → ``(B, V, 3)``."""
+    B, J = S.shape[:2]
+    if v.dim() == 2:
+        # Shared rest shape: fold the vertices into the weights, one (V, 64) x (64, 3B) product.
+        vh = torch.cat([v, torch.ones_like(v[:, :1])], dim=1)
+        blend = (weights[:, :, None] * vh[:, None, :]).reshape(v.shape[0], 4 * J)
+        out = blend @ S.reshape(B, 4 * J, 3).permute(1, 0, 2).reshape(4 * J, 3 * B)
+        return out.view(-1, B, 3).permute(1, 0, 2)
+    out = weights @ S[:, :, 3, :]
+    for k in range(3):
+        out = out + v[..., k : k + 1] * (weights @ S[:, :, k, :])
+    return out
