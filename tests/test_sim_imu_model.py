@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from fsglove_sdk.mounting import nominal_link_R_imu
 from fsglove_sdk.rotations import axis_angle_to_matrix, quat_angle, quat_multiply, quat_conjugate, quat_to_matrix, quat_rotate
 from fsglove_sdk.sim.imu_model import (
     A_NOMINAL,
@@ -45,7 +46,8 @@ def test_noiseless_readings_satisfy_measurement_equation(motion):
     np.testing.assert_allclose(lhs, rhs, atol=1e-9)
     # The wearing is not trivial: headings and installations are really there.
     assert np.rad2deg(np.abs(wearing.heading_rad)).max() > 5.0
-    assert np.rad2deg(np.abs(np.arccos((np.trace(wearing.link_R_imu, axis1=1, axis2=2) - 1) / 2))).max() > 10.0
+    error = wearing.link_R_imu @ nominal_link_R_imu("right").T
+    assert np.rad2deg(np.abs(np.arccos((np.trace(error, axis1=1, axis2=2) - 1) / 2))).max() > 10.0
 
 
 def test_wearing_ranges():
@@ -58,7 +60,7 @@ def test_wearing_ranges():
     h = np.rad2deg(np.concatenate(headings))
     assert np.abs(h).max() <= 10.0 and np.abs(h).max() > 9.0
     assert abs(np.std(h) - 20 / np.sqrt(12)) < 0.5  # uniform ±10°
-    C = np.concatenate(installs)
+    C = np.concatenate(installs) @ nominal_link_R_imu("right").T
     angle = np.rad2deg(np.arccos(np.clip((np.trace(C, axis1=1, axis2=2) - 1) / 2, -1, 1)))
     # Three independent uniform ±20° axes: never beyond 20·√3 ≈ 34.6°, typically ~20°.
     assert angle.max() <= 34.7 and 15.0 < angle.mean() < 25.0

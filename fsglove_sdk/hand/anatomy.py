@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from fsglove_sdk.datamodel import HandSide
-from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, JOINT_PARENTS, NUM_JOINTS
+from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, JOINT_PARENTS, NUM_JOINTS, HandModelData
 from fsglove_sdk.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 TWIST, SPREAD, BEND = 0, 1, 2
@@ -206,3 +206,15 @@ def pose_from_link_rotations(model_R_link: np.ndarray) -> np.ndarray:
     parents = JOINT_PARENTS[1:]
     local[..., 1:, :, :] = np.swapaxes(model_R_link[..., parents, :, :], -1, -2) @ model_R_link[..., 1:, :, :]
     return matrix_to_axis_angle(local)
+
+
+def model_joint_frames(model: HandModelData) -> np.ndarray:
+    """Right-hand anatomical frames ``(16, 3, 3)`` from a model's mean-shape rest skeleton.
+
+    A left model is mirrored back to right-hand coordinates first, so the frames
+    suit ``anatomical_to_pose(..., hand="left")`` too.
+    """
+    v = np.asarray(model.v_template, dtype=float)
+    if HandSide.parse(model.hand) is HandSide.LEFT:
+        v = v * np.array([-1.0, 1.0, 1.0])
+    return joint_frames_from_skeleton(model.J_regressor @ v, v[model.tip_vertices()])

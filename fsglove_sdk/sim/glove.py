@@ -159,7 +159,7 @@ class SimulatedGlove:
             np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5)
         )
         self._rng_motion, self._rng_events = rng_motion, rng_events
-        self.wearing = draw_wearing(self.profile, rng_wearing)
+        self.wearing = draw_wearing(self.profile, rng_wearing, self.hand)
         self.port_imus = rng_ports.permutation(NUM_IMUS)
         """IMU carried by each port: port ``p`` carries IMU ``port_imus[p]``."""
         self._imu = ImuSimulator(self.wearing, self.profile, rng_noise, self.rate_hz)

@@ -7,7 +7,8 @@ Frames (DESIGN §3, §6):
 - IMU world ``W_i``: the world HI229 ``i`` reports in; z up, heading from its magnetometer.
   ``model_R_imuworld_i = A_i = A_NOMINAL · Rz(heading_i + drift_i(t))`` with
   ``A_NOMINAL = Rx(−90°)``, which takes the IMU world's x/y/z to model x/−z/+y.
-- IMU body: FLU as the HI229 defines it; ``link_R_imu_i = C_i`` is the installation error.
+- IMU body: FLU as the HI229 defines it; ``link_R_imu_i = C_i`` is the mounting: the
+  installation error applied to the nominal mounting (``fsglove_sdk.mounting``).
 
 The true reading satisfies ``model_R_link_i · C_i = A_i · imuworld_R_imu_i`` (DESIGN §6).
 The reported orientation then carries, in the body frame, a constant bias rotation, a
@@ -27,13 +28,14 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from fsglove_sdk.datamodel import NUM_IMUS
+from fsglove_sdk.datamodel import NUM_IMUS, HandSide
+from fsglove_sdk.mounting import MODEL_R_IMUWORLD_NOMINAL, model_R_imuworld, nominal_link_R_imu
 from fsglove_sdk.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_quat, quat_from_euler_xyz, quat_to_matrix
 
 GRAVITY = 9.81
 """Standard gravity used to express acc in g, m/s²."""
 
-A_NOMINAL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+A_NOMINAL = MODEL_R_IMUWORLD_NOMINAL
 """``model_R_imuworld`` with zero heading: ``Rx(−90°)``, IMU-world z-up → model +y-up."""
 
 EARTH_FIELD_UT = 50.0
@@ -143,30 +145,20 @@ class SimulatedWearing:
         return cls(**{f.name: np.asarray(arrays[prefix + f.name]) for f in fields(cls)})
 
 
-def draw_wearing(profile: NoiseProfile, rng: np.random.Generator, num_imus: int = NUM_IMUS) -> SimulatedWearing:
-    """A random wearing under ``profile``."""
+def draw_wearing(
+    profile: NoiseProfile, rng: np.random.Generator, hand: HandSide | str = HandSide.RIGHT, num_imus: int = NUM_IMUS
+) -> SimulatedWearing:
+    """A random wearing under ``profile``: installation errors around the nominal mounting of ``hand``."""
     d = np.deg2rad
     euler = rng.uniform(-1.0, 1.0, (num_imus, 3)) * d(profile.installation_deg)
     return SimulatedWearing(
         heading_rad=rng.uniform(-1.0, 1.0, num_imus) * d(profile.heading_deg),
-        link_R_imu=quat_to_matrix(quat_from_euler_xyz(euler[:, 0], euler[:, 1], euler[:, 2])),
+        link_R_imu=quat_to_matrix(quat_from_euler_xyz(euler[:, 0], euler[:, 1], euler[:, 2])) @ nominal_link_R_imu(hand),
         imu_bias_rotvec=rng.normal(0.0, d(profile.bias_deg) / np.sqrt(3.0), (num_imus, 3)),
         dynamic_gain_s=profile.dynamic_gain_s * np.maximum(0.0, rng.normal(1.0, profile.dynamic_gain_spread, num_imus)),
         gyro_bias_dps=rng.normal(0.0, profile.gyro_bias_dps, (num_imus, 3)),
         clock_offset_ms=rng.integers(1_000, 10_000_000, num_imus).astype(np.int64),
     )
-
-
-def rot_z(angle: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` rotations about z by ``angle`` ``(...)`` rad."""
-    c, s = np.cos(angle), np.sin(angle)
-    z, o = np.zeros_like(c), np.ones_like(c)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
-def model_R_imuworld(heading_rad: np.ndarray) -> np.ndarray:
-    """``A = A_NOMINAL · Rz(heading)``, ``(..., 3, 3)`` from ``(...)`` rad."""
-    return A_NOMINAL @ rot_z(np.asarray(heading_rad, dtype=float))
 
 
 def true_imu_orientations(model_R_link: np.ndarray, link_R_imu: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
