@@ -177,7 +177,9 @@ def _skin(weights: torch.Tensor, S: torch.Tensor, v: torch.Tensor) -> torch.Tens
         blend = (weights[:, :, None] * vh[:, None, :]).reshape(v.shape[0], 4 * J)
         out = blend @ S.reshape(B, 4 * J, 3).permute(1, 0, 2).reshape(4 * J, 3 * B)
         return out.view(-1, B, 3).permute(1, 0, 2)
-    out = weights @ S[:, :, 3, :]
+    # Per-vertex blended affines from one (V, 16) x (16, 12B) product, then applied per frame.
+    T = (weights @ S.permute(1, 0, 2, 3).reshape(J, B * 12)).view(-1, B, 4, 3).permute(1, 0, 2, 3)
+    out = T[:, :, 3]
     for k in range(3):
-        out = out + v[..., k : k + 1] * (weights @ S[:, :, k, :])
+        out = out + v[..., k : k + 1] * T[:, :, k]
     return out
