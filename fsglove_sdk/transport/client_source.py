@@ -170,6 +170,7 @@ class GrpcGloveSource(Source):
         self._session = 0
         self._last: tuple[int, int, int] | None = None  # (session, seq, local frame time)
         self._reconnected = False
+        self._period_ns = 0.0
         self._threads: list[threading.Thread] = []
         if start:
             self.start()
@@ -368,12 +369,16 @@ class GrpcGloveSource(Source):
                 missing = frame.seq - last_seq - 1
                 reason = "reconnect" if self._reconnected else "sequence"
             else:
-                period = 1e9 / info.rate_hz if info.rate_hz else 0.0
+                period = 1e9 / info.rate_hz if info.rate_hz else self._period_ns
                 missing = max(0, int(round((frame.frame_time_ns - last_time) / period)) - 1) if period else 0
                 reason = "server_restart"
             if missing > 0 or reason == "server_restart":
                 self.gaps.append(StreamGap(reason, last_seq, frame.seq, missing, last_time, frame.frame_time_ns))
                 self.counters.missing += missing
+            elif last_time < frame.frame_time_ns < last_time + 1_000_000_000:
+                # Running frame period, for sizing restart gaps when the server does not report a rate.
+                dt = frame.frame_time_ns - last_time
+                self._period_ns = dt if self._period_ns == 0.0 else 0.95 * self._period_ns + 0.05 * dt
         self._reconnected = False
         self._last = (session, frame.seq, frame.frame_time_ns)
         return True

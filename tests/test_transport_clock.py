@@ -1,0 +1,91 @@
+"""NTP offset estimation: robust selection and drift tracking against a known offset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.transport.clock import ClockExchange, ClockOffsetEstimator, OneWayOffsetEstimator
+
+
+def _exchange(rng, t_local, offset_ns, drift_ppm, jitter_ns):
+    """One exchange against a remote clock ``remote = local - offset(t)``.
+
+    Path delays are random and asymmetric: the downlink queues four times more than
+    the uplink (a busy Wi-Fi access point), which biases any plain average.
+    """
+    up = 100_000 + rng.exponential(jitter_ns / 4)
+    down = 100_000 + rng.exponential(jitter_ns)
+    proc = 50_000
+    t1 = t_local
+    def remote(t):
+        return t - (offset_ns + drift_ppm * 1e-6 * t)
+    t2 = remote(t1 + up)
+    t3 = remote(t1 + up + proc)
+    t4 = t1 + up + proc + down
+    return int(t1), int(t2), int(t3), int(t4)
+
+
+def test_single_exchange_formula():
+    ex = ClockExchange(t1=1000, t2=600, t3=700, t4=1200)
+    # local = remote + 450 with 100 up, 100 down (offset ((1000-600)+(1200-700))/2)
+    assert ex.offset_ns == 450 and ex.delay_ns == 100
+
+
+def test_offset_within_1ms_under_heavy_asymmetric_jitter():
+    rng = np.random.default_rng(3)
+    est = ClockOffsetEstimator(window=64)
+    offset = 37_500_000_000
+    naive = []
+    for i in range(64):
+        t1, t2, t3, t4 = _exchange(rng, 10_000_000_000 + i * 100_000_000, offset, 0.0, jitter_ns=3_000_000)
+        est.add(t1, t2, t3, t4)
+        naive.append(ClockExchange(t1, t2, t3, t4).offset_ns)
+    err = abs(est.offset_at(t4) - offset)
+    assert err < 1_000_000
+    # the filter must beat the plain average of the same exchanges
+    assert err < abs(np.mean(naive) - offset)
+
+
+def test_drift_is_tracked_by_the_fit():
+    rng = np.random.default_rng(5)
+    est = ClockOffsetEstimator(window=64)
+    offset, drift = -2_000_000_000, 80.0  # 80 ppm: 5 ms over the 64 s window
+    t = 0
+    for i in range(64):
+        t = 1_000_000_000 + i * 1_000_000_000
+        est.add(*_exchange(rng, t, offset, drift, jitter_ns=500_000))
+    truth = offset + drift * 1e-6 * t
+    assert est.drift_ppm == pytest.approx(drift, abs=5.0)
+    assert abs(est.offset_at(t) - truth) < 300_000
+    median_only = ClockOffsetEstimator(window=64, min_drift_span_ns=10**15)
+    rng = np.random.default_rng(5)
+    for i in range(64):
+        median_only.add(*_exchange(rng, 1_000_000_000 + i * 1_000_000_000, offset, drift, jitter_ns=500_000))
+    assert abs(median_only.offset_at(t) - truth) > abs(est.offset_at(t) - truth)
+
+
+def test_impossible_exchanges_are_counted_and_ignored():
+    est = ClockOffsetEstimator()
+    assert not est.add(100, 50, 40, 200)  # remote transmit before receive
+    assert not est.add(100, 0, 1000, 200)  # server held it longer than the round trip
+    assert est.rejected == 2 and not est.ready and est.offset_at(0) == 0
+    assert est.add(100, 0, 10, 200)
+    assert est.ready and est.offset_at(150) == 145
+
+
+def test_one_way_offset_is_the_window_minimum_and_forgets_old_values():
+    est = OneWayOffsetEstimator(window_ns=1_000)
+    assert est.add(remote_ns=0, local_ns=500) == 500
+    assert est.add(remote_ns=100, local_ns=900) == 500
+    assert est.add(remote_ns=1000, local_ns=1450) == 450
+    # the 450 sample ages out of the window; later, larger delays take over
+    assert est.add(remote_ns=2000, local_ns=2700) == 700
+    assert est.offset_ns == 700
+
+
+def test_bad_parameters():
+    with pytest.raises(ValueError, match="window"):
+        ClockOffsetEstimator(window=0)
+    with pytest.raises(ValueError, match="best_fraction"):
+        ClockOffsetEstimator(best_fraction=0.0)
