@@ -21,6 +21,12 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.serve_cmd",
     "fsglove_sdk.cli.plugins_cmd",
     "fsglove_sdk.cli.model_cmd",
+    "fsglove_sdk.cli.calibrate_cmd",
+    "fsglove_sdk.cli.profile_cmd",
+    "fsglove_sdk.cli.record_cmd",
+    "fsglove_sdk.cli.export_cmd",
+    "fsglove_sdk.cli.retarget_cmd",
+    "fsglove_sdk.cli.trackers_cmd",
     "fsglove_sdk.cli.demo_cmd",
 )
 
