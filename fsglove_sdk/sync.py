@@ -20,8 +20,9 @@ whose IMUs all run at the same nominal rate:
 * An IMU with no sample in a frame is marked not fresh and carries its last
   value and age; once that age passes ``stale_limit`` its status is MISSING,
   and it no longer holds frames back.
-* The grid phase follows the mean arrival phase of fresh samples (a first-order
-  loop), so host/device rate mismatch does not walk the grid off the samples.
+* The grid phase follows the mean arrival phase of all samples (a first-order
+  loop, faster while far off), so host/device rate mismatch does not walk the
+  grid off the samples and a grid anchored on a delayed first sample recovers.
 * Duplicates (same IMU, same device timestamp) and samples older than an
   already emitted frame are dropped and counted; reordering among the frames
   still pending is harmless.
@@ -39,7 +40,10 @@ import numpy as np
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuSample, ImuStatus
 
 PHASE_GAIN = 0.1
-"""Fraction of a frame's mean arrival offset applied to the grid phase."""
+"""Fraction of the mean arrival offset applied to the grid phase at each frame."""
+
+ACQUIRE_GAIN = 0.5
+"""The same, while the grid is more than half the slop off the samples."""
 
 _DUP_HISTORY = 4
 """Device timestamps remembered per IMU for duplicate detection."""
@@ -51,15 +55,13 @@ _OFFSET_RESET_NS = 1_000_000_000
 class _Pending:
     """A frame on the grid that has not been emitted yet."""
 
-    __slots__ = ("slots", "dist", "have", "needed", "sum_d", "nfresh")
+    __slots__ = ("slots", "dist", "have", "needed")
 
     def __init__(self, needed: int) -> None:
         self.needed = needed
         self.slots: list[ImuSample | None] = [None] * NUM_IMUS
         self.dist: list[int] = [0] * NUM_IMUS
         self.have = 0
-        self.sum_d = 0
-        self.nfresh = 0
 
 
 class ImuSynchronizer:
@@ -118,6 +120,9 @@ class ImuSynchronizer:
         self._half = period // 2
         self._wait = self.slop_ns + self.latency_ns
         self._horizon = self.stale_limit_ns + period + self._wait
+        self._acquire_ns = self.slop_ns / 2
+        self._phase_sum = 0
+        self._phase_n = 0
         self._anchored = False
         self._next_idx = 0
         self._next_time = 0
@@ -173,6 +178,10 @@ class ImuSynchronizer:
 
         d = key - self._next_time
         i = (d + self._half) // self.period_ns
+        dd = d - i * self.period_ns
+        # Every sample, in the window or not, tells where the grid should be.
+        self._phase_sum += dd
+        self._phase_n += 1
         if i < 0:
             self.late_dropped += 1
             return out
@@ -182,7 +191,6 @@ class ImuSynchronizer:
             self._last_seen[k] = key
         if key > self._last_any:
             self._last_any = key
-        dd = d - i * self.period_ns
         if dd > self.slop_ns or dd < -self.slop_ns:
             self.outside_slop += 1
             loose = self._loose[k]
@@ -202,13 +210,10 @@ class ImuSynchronizer:
                 self.superseded += 1
                 return out
             self.superseded += 1
-            frame.sum_d -= old
         else:
             frame.have |= bit
-            frame.nfresh += 1
         frame.slots[k] = sample
         frame.dist[k] = dd
-        frame.sum_d += dd
         if frame.have & frame.needed == frame.needed:
             self._emit_ready(idx, out)
         return out
@@ -225,6 +230,8 @@ class ImuSynchronizer:
         self._next_time = h
         self._start_ns = h
         self._pending.clear()
+        self._phase_sum = 0
+        self._phase_n = 0
 
     def _emit_due(self, now: int, out: list[GloveFrame]) -> None:
         limit = self.stale_limit_ns + self.period_ns
@@ -311,8 +318,14 @@ class ImuSynchronizer:
         self.frames_emitted += 1
         self._next_idx += 1
         self._next_time = t + self.period_ns
-        if pending is not None and pending.nfresh:
-            self._next_time += int(PHASE_GAIN * pending.sum_d / pending.nfresh)
+        if self._phase_n:
+            error = self._phase_sum / self._phase_n
+            # Small errors are jitter: follow slowly. An error past half the slop means the
+            # grid is off the samples (a startup burst, a clock step): re-acquire fast.
+            gain = PHASE_GAIN if -self._acquire_ns < error < self._acquire_ns else ACQUIRE_GAIN
+            self._next_time += int(gain * error)
+            self._phase_sum = 0
+            self._phase_n = 0
         return frame
 
     def _track_offset(self, k: int, off: int) -> int:

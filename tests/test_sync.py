@@ -217,6 +217,23 @@ def test_late_scheduled_reader_keeps_its_sample_in_its_frame():
     assert frames[30].samples[4] is late and sync.outside_slop == 0
 
 
+def test_grid_recovers_from_a_startup_burst():
+    # The first three ticks arrive back to back 20 ms late (a device catching up on
+    # its backlog): the first keys are too late and the grid is anchored off.
+    samples = []
+    for n in range(60):
+        for k in range(NUM_IMUS):
+            host = T0 + 2 * P + n * 30_000 + k * 1_000 if n < 3 else T0 + n * P + k * 20_000
+            samples.append(sample(k, n, host=host))
+    sync = make_sync()
+    frames = run(sync, samples)
+    settled = [f for f in frames if f.fresh.all() and sample_n(f, 0) >= 5]
+    assert len(settled) == 55
+    for f in settled:
+        assert len({sample_n(f, k) for k in range(NUM_IMUS)}) == 1
+        assert abs(f.frame_time_ns - (T0 + sample_n(f, 0) * P)) < 1_000_000
+
+
 def test_all_imus_silent_pauses_the_grid_and_resumes():
     sync = make_sync()
     frames = run(sync, stream(5))
