@@ -59,7 +59,6 @@ def _good_state(imu: int = 0) -> pb.ImuState:
         (pb.ImuState(imu=2, quat=pb.Quaternion(w=math.nan)), "not finite"),
         (pb.ImuState(imu=2, quat=pb.Quaternion(w=0.5)), "norm 0.5 is not 1"),
         (pb.ImuState(imu=2, quat=pb.Quaternion(w=1.0), status=64), "unknown bits"),
-        (pb.ImuState(imu=2, quat=pb.Quaternion(w=1.0), age_ns=-5), "negative"),
         (pb.ImuState(imu=2, quat=pb.Quaternion(w=1.0), gyro=pb.Vector3(x=math.inf)), "gyro"),
     ],
 )

@@ -75,7 +75,7 @@ def frame_from_message(
 
     Raises:
         MessageError: an IMU index outside 0..15 or repeated, a missing, non-finite or
-            non-unit quaternion, unknown status bits, a negative age.
+            non-unit quaternion, unknown status bits, non-finite vectors.
     """
     where = f"frame seq {msg.seq}"
     samples: list[ImuSample | None] = [None] * NUM_IMUS
@@ -98,8 +98,6 @@ def frame_from_message(
             raise MessageError(f"{at}: IMU {k} quaternion norm {norm:.4g} is not 1 (tolerance {QUAT_NORM_TOL})")
         if st.status & ~_STATUS_MASK:
             raise MessageError(f"{at}: IMU {k} status {st.status:#x} has unknown bits")
-        if st.age_ns < 0:
-            raise MessageError(f"{at}: IMU {k} age {st.age_ns} ns is negative")
         vectors = []
         for name in ("acc", "gyro", "mag"):
             v = getattr(st, name)
