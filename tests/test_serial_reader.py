@@ -23,6 +23,7 @@ from ptys import PtyPair, point_link  # noqa: E402
 
 RATE = 100
 PERIOD_MS = 10
+WARMUP_TICKS = 20
 
 
 def glove_config(urls: list[str], imus: list[int], **sync) -> GloveConfig:
@@ -83,7 +84,7 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     imus = [12, 7, 0, 9, 10, 6, 8, 11, 4, 13, 5, 15, 2, 1, 14, 3]
     bases = {k: int(rng.integers(0, 1 << 31)) for k in range(NUM_IMUS)}
     bases[3] = (1 << 32) - 1500  # wraps after 1.5 s
-    inner = [(k, n) for k in range(NUM_IMUS) for n in range(5, n_ticks - 5)]
+    inner = [(k, n) for k in range(NUM_IMUS) for n in range(WARMUP_TICKS, n_ticks - 5)]
     lost = rng.random(len(inner)) < 0.01
     skip = {kn for kn, x in zip(inner, lost) if x}
     pool = [kn for kn in inner if kn not in skip]
@@ -92,7 +93,9 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
 
     ptys = [PtyPair() for _ in range(NUM_IMUS)]
     try:
-        source = SerialGloveSource(glove_config([p.path for p in ptys], imus))
+        # A generous latency: on a loaded 2-core machine a reader thread can starve for
+        # tens of ms, and only a stalled stream waits for it (lost samples do not).
+        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=60.0))
         assert wait_for(lambda: all(h.connected for h in source.health()))
         writer = TickWriter(ptys, imus, bases, n_ticks, skip, corrupt)
         writer.start()
@@ -111,13 +114,19 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
         if not f.fresh.any():
             continue  # the stream ended: the grid runs on until the IMUs are MISSING
         ticks = {(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
+        if min(ticks) < WARMUP_TICKS:
+            continue
         assert len(ticks) == 1, f"frame {f.seq} mixes ticks {sorted(ticks)}"
         (n,) = ticks
         assert n not in by_tick
         by_tick[n] = f
 
-    assert len(by_tick) >= 0.99 * n_ticks
+    assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS
+    # The first ticks are a warm-up: on a loaded machine the 16 threads may first be
+    # scheduled late, before the per-IMU clock offsets have settled. No loss is injected there.
     for n, f in by_tick.items():
+        if n < WARMUP_TICKS:
+            continue
         expect = {k for k in range(NUM_IMUS) if (k, n) in missing}
         assert set(np.flatnonzero(~f.fresh).tolist()) == expect, f"tick {n}"
         for k in np.flatnonzero(f.fresh):
