@@ -12,7 +12,6 @@ import time
 from collections.abc import Iterator
 
 import numpy as np
-import pytest
 
 from fsglove_sdk.datamodel import GloveFrame, HandSide, ImuHealth
 from fsglove_sdk.plugin_api import Source

@@ -12,7 +12,6 @@ Imports stay on the SBC budget: standard library, numpy, grpcio, protobuf.
 from __future__ import annotations
 
 import hmac
-import importlib.util
 import logging
 import os
 import secrets
@@ -357,16 +356,12 @@ class GloveServer:
                 context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"imus[{i}]: IMU index {k} outside 0..{NUM_IMUS - 1}")
         if request.mode not in ("", "9axis", "6axis"):
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"mode must be '9axis' or '6axis', got {request.mode!r}")
-        if importlib.util.find_spec("fsglove_sdk.driver.at_commands") is None:
-            context.abort(
-                grpc.StatusCode.UNIMPLEMENTED,
-                "IMU setup is not available: this build has no fsglove_sdk.driver.at_commands; "
-                "run 'fsglove imu setup' on the glove's computer instead",
-            )
+        # The running driver holds the serial ports; AT setup needs them released and the
+        # driver reopened at the new settings, which this server does not do yet.
         context.abort(
             grpc.StatusCode.UNIMPLEMENTED,
-            "IMU setup over the network is not wired to the AT command driver yet; "
-            "stop the server and run 'fsglove imu setup' on the glove's computer",
+            "IMU setup over the network is not available yet: the serial ports are held by the "
+            "running driver; stop fsglove serve and run 'fsglove imu setup' on the glove's computer",
         )
 
     def clock_rpc(self, request: pb.ClockRequest, context: grpc.ServicerContext) -> pb.ClockResponse:
