@@ -62,7 +62,7 @@ class PoseSolverOptions:
     rest_tilt_sigma: float = np.deg2rad(5.0)
     use_functional: bool = True
     use_priors: bool = True
-    max_functional_samples: int = 48
+    max_functional_samples: int = 32
 
 
 @dataclass(frozen=True)
