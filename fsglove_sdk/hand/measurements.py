@@ -75,12 +75,16 @@ class MeasurementMap:
 
     def length(self, betas):
         """Hand length for ``betas`` ``(..., S)`` (numpy or torch), m."""
-        vec = self.length_offset + _matvec(self.length_basis, betas)
+        vec = _matvec(self.length_basis, betas) + _like(self.length_offset, betas)
         return (vec * vec).sum(-1) ** 0.5
 
     def breadth(self, betas):
         """Hand breadth for ``betas`` ``(..., S)`` (numpy or torch), m."""
         return self.breadth_offset + _matvec(self.breadth_basis[None, :], betas)[..., 0]
+
+
+def _like(array: np.ndarray, betas):
+    return array if isinstance(betas, np.ndarray) else betas.new_tensor(array)
 
 
 def _matvec(basis: np.ndarray, betas):
