@@ -165,3 +165,28 @@ def perform_calibration(
     add(hold(np.zeros((NUM_JOINTS, 3)), int(0.5 * rate_hz)))
     motion = concatenate(pieces, rate_hz, hand, frames)
     return CalibrationPerformance(motion, spans, pinch_poses, frames)
+
+
+def calibration_then_free_motion(
+    model: HandModelData,
+    betas: np.ndarray,
+    seed: int,
+    free_s: float,
+    spec: UserSpec | None = None,
+    rate_hz: float = 100.0,
+) -> tuple[Motion, CalibrationPerformance]:
+    """A calibration performance followed by ``free_s`` seconds of random use (one clock)."""
+    from fsglove_sdk.sim.motion import MotionSpec, generate_motion, join
+
+    rng = np.random.default_rng(seed)
+    performance = perform_calibration(model, betas, rng, spec, rate_hz)
+    free = generate_motion(
+        MotionSpec(duration_s=free_s, rate_hz=rate_hz), rng, model.hand, performance.frames,
+        start_angles=performance.motion.angles[-1], start_position=performance.motion.wrist_position[-1],
+    )  # fmt: skip
+    return join([performance.motion, free], rate_hz), performance
+
+
+def subject_betas(seed: int, num_betas: int = 10) -> np.ndarray:
+    """The shape ``(num_betas,)`` of simulated subject ``seed``: β ~ N(0, I)."""
+    return np.random.default_rng([seed, 0x5EED]).normal(0.0, 1.0, num_betas)

@@ -31,6 +31,8 @@ import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, HandSide
 from fsglove_sdk.driver.config import GloveConfig, PortConfig, SyncConfig, dump_config, required_baud
+from fsglove_sdk.hand.anatomy import model_joint_frames
+from fsglove_sdk.hand.resolve import load_hand_model
 from fsglove_sdk.protocol.hi229 import HEADER_SIZE, SYNC, encode_imusol
 from fsglove_sdk.rotations import quat_to_euler_xyz
 from fsglove_sdk.sim.ground_truth import CORRUPTED, DROPPED, OVERFLOW, SENT, GroundTruth, GroundTruthFrame
@@ -164,6 +166,7 @@ class SimulatedGlove:
         """IMU carried by each port: port ``p`` carries IMU ``port_imus[p]``."""
         self._imu = ImuSimulator(self.wearing, self.profile, rng_noise, self.rate_hz)
         self._motion = motion
+        self._frames = model_joint_frames(load_hand_model(self.hand))
         self._spec = replace(motion_spec or MotionSpec(), duration_s=CHUNK_S, rate_hz=float(self.rate_hz))
         total = None if duration_s is None else round(duration_s * self.rate_hz)
         if motion is not None:
@@ -200,7 +203,7 @@ class SimulatedGlove:
         if self._motion is not None:
             return self._motion.slice(self._produced, self._produced + n)
         spec = replace(self._spec, duration_s=n / self.rate_hz)
-        motion = generate_motion(spec, self._rng_motion, self.hand, None, self._last_angles, self._last_position,
+        motion = generate_motion(spec, self._rng_motion, self.hand, self._frames, self._last_angles, self._last_position,
                                  self._produced * self.period_ns)  # fmt: skip
         self._last_angles, self._last_position = motion.angles[-1], motion.wrist_position[-1]
         return motion

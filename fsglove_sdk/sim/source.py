@@ -13,8 +13,20 @@ from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.sim.glove import SimulatedGlove
 from fsglove_sdk.sim.ground_truth import GroundTruth
 from fsglove_sdk.sim.imu_model import NoiseProfile
+from fsglove_sdk.sim.motion import Motion
 
-_SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str}
+
+def calibration_motion(hand: HandSide | str, seed: int, free_s: float, rate_hz: float = 100.0) -> Motion:
+    """Subject ``seed`` calibrating (their own shape) and then ``free_s`` seconds of use."""
+    from fsglove_sdk.hand.resolve import load_hand_model
+    from fsglove_sdk.sim.calibration_user import calibration_then_free_motion, subject_betas
+
+    model = load_hand_model(hand)
+    motion, _ = calibration_then_free_motion(model, subject_betas(seed, model.num_betas), seed, free_s, rate_hz=rate_hz)
+    return motion
+
+_SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str, "script": str}
+SCRIPTS = ("free", "calibration")
 
 
 class SimulatedGloveSource(Source):
@@ -34,6 +46,7 @@ class SimulatedGloveSource(Source):
         sync: Synchronizer settings for the driver (config defaults if ``None``).
         connect_timeout_s: How long to wait for the driver to open every port before
             streaming starts (so the first tick already reaches it).
+        motion: Ground-truth motion to play instead of random use.
     """
 
     name = "sim"
@@ -48,8 +61,9 @@ class SimulatedGloveSource(Source):
         profile: "str | NoiseProfile" = "hi229",
         sync: SyncConfig | None = None,
         connect_timeout_s: float = 5.0,
+        motion: Motion | None = None,
     ) -> None:
-        self.glove = SimulatedGlove(hand=hand, rate_hz=rate_hz, seed=seed, profile=profile, duration_s=duration_s)
+        self.glove = SimulatedGlove(hand=hand, rate_hz=rate_hz, seed=seed, profile=profile, duration_s=duration_s, motion=motion)
         self.glove.open()
         try:
             self.serial = SerialGloveSource(self.glove.config(sync))
@@ -66,7 +80,11 @@ class SimulatedGloveSource(Source):
 
     @classmethod
     def from_spec(cls, spec: str) -> "SimulatedGloveSource":
-        """``""``, ``"left"``, ``"right,seed=3,rate=100,duration=10,profile=hi229"``."""
+        """``""``, ``"left"``, ``"right,seed=3,rate=100,duration=10,profile=hi229,script=calibration"``.
+
+        ``script=calibration`` plays a simulated user calibrating (subject ``seed``) and then
+        ``duration`` seconds (default 20) of free use; ``script=free`` (default) is random use.
+        """
         kwargs: dict[str, object] = {}
         for i, part in enumerate(p.strip() for p in spec.split(",") if p.strip()):
             key, eq, value = part.partition("=")
@@ -79,6 +97,14 @@ class SimulatedGloveSource(Source):
                 kwargs[{"rate": "rate_hz", "duration": "duration_s"}.get(key, key)] = _SPEC_KEYS[key](value)
             except ValueError:
                 raise ValueError(f"sim source: {key}={value!r} is not a valid {_SPEC_KEYS[key].__name__}") from None
+        script = kwargs.pop("script", "free")
+        if script not in SCRIPTS:
+            raise ValueError(f"sim source: script={script!r}; use one of {list(SCRIPTS)}")
+        if script == "calibration":
+            kwargs["motion"] = calibration_motion(
+                kwargs.get("hand", HandSide.RIGHT), int(kwargs.get("seed", 0)), float(kwargs.pop("duration_s", 20.0) or 20.0),
+                float(kwargs.get("rate_hz", 100)),
+            )  # fmt: skip
         return cls(**kwargs)  # type: ignore[arg-type]
 
     def _wait_connected(self, timeout_s: float) -> None:
