@@ -183,7 +183,7 @@ def calibrate(
         "compute_ms": round(compute_ms, 2),
     }
     if shape is not None:
-        residuals["pinch_gap_mm"] = np.asarray(shape.per_pinch_gap_mm_after).round(2).tolist()
+        residuals["pinch_gap_mm"] = np.asarray(shape.gap_after_mm).round(2).tolist()
         residuals["shape_fallback"] = bool(shape.used_fallback)
     if dorsal is not None:
         residuals["tracker_rotation_residual_deg"] = np.rad2deg(dorsal.rotation_residual_rad).round(3).tolist()
