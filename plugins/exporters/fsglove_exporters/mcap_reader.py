@@ -1,0 +1,198 @@
+"""Read fsglove MCAP recordings back: decoded messages, profiles, and a clear word on damage.
+
+The file is walked record by record. A file that ends inside a record or without
+a footer (a writer that was killed) is *truncated*: everything up to the last
+complete record is read and ``truncated`` is set, or ``RecordingError`` is raised
+with ``strict=True``. A record that does not decode (bad CRC, garbage) is always
+a ``RecordingError`` naming the file and byte offset.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import IO, Any
+
+from fsglove_sdk.calibration.profile import CalibrationProfile, ProfileError, profile_from_dict
+from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
+
+from fsglove_exporters.codec import (
+    GLOVE_FRAME_SCHEMA_NAME,
+    HAND_POSE_SCHEMA_NAME,
+    RIGID_BODY_SCHEMA_NAME,
+    MessageError,
+    decode_glove_frame,
+    decode_hand_frame,
+    decode_rigid_body,
+    loads,
+)
+from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX
+
+MAGIC = b"\x89MCAP0\r\n"
+_OP_FOOTER = 0x02
+_DECODERS = {GLOVE_FRAME_SCHEMA_NAME: decode_glove_frame, RIGID_BODY_SCHEMA_NAME: decode_rigid_body,
+             HAND_POSE_SCHEMA_NAME: decode_hand_frame}  # fmt: skip
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read; the message names the file and where it went wrong."""
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """One message: ``topic``, ``schema`` name, ``log_time_ns`` and the decoded ``value``.
+
+    ``value`` is a ``GloveFrame``, ``RigidBodyPose`` or ``HandFrame`` for the fsglove
+    schemas and the parsed JSON object for the others (Foxglove's).
+    """
+
+    topic: str
+    schema: str
+    log_time_ns: int
+    sequence: int
+    value: Any
+
+
+def scan_records(path: str) -> tuple[int, bool]:
+    """``(end of the last complete record, has_footer)`` from the record framing alone."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise RecordingError(f"{path}: not an MCAP file (bad magic at byte 0)")
+        pos = len(MAGIC)
+        while pos + 9 <= size:
+            f.seek(pos)
+            opcode, length = struct.unpack("<BQ", f.read(9))
+            end = pos + 9 + length
+            if end > size:
+                return pos, False
+            if opcode == _OP_FOOTER:
+                return end, True
+            pos = end
+        return pos, False
+
+
+class _Bounded:
+    """Read-only view of the first ``end`` bytes of a file."""
+
+    def __init__(self, f: IO[bytes], end: int) -> None:
+        self._f, self._end = f, end
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._end - self._f.tell()
+        return self._f.read(left if n < 0 else min(n, max(left, 0)))
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+
+class Recording:
+    """An fsglove MCAP file opened for reading.
+
+    Attributes:
+        path: The file.
+        truncated: True when the file ends early (killed writer); what precedes is read.
+        complete_bytes: Bytes up to the last complete record.
+    """
+
+    def __init__(self, path: str | os.PathLike, strict: bool = False) -> None:
+        self.path = str(path)
+        if not os.path.isfile(self.path):
+            raise RecordingError(f"{self.path}: no such recording")
+        self.complete_bytes, has_footer = scan_records(self.path)
+        self.truncated = not has_footer
+        if self.truncated and strict:
+            raise RecordingError(
+                f"{self.path}: truncated: the file ends at byte {os.path.getsize(self.path)} without an MCAP footer "
+                f"(last complete record ends at byte {self.complete_bytes}); the writer did not finish"
+            )
+        self._metadata: dict[str, dict[str, str]] | None = None
+
+    def records(self) -> Iterator[Any]:
+        """Every MCAP record (chunks opened, CRCs checked); ``RecordingError`` at a bad one."""
+        from mcap.exceptions import EndOfFile
+        from mcap.stream_reader import StreamReader
+
+        with open(self.path, "rb") as f:
+            reader = StreamReader(_Bounded(f, self.complete_bytes), validate_crcs=True)
+            it = reader.records
+            while True:
+                try:
+                    record = next(it)
+                except (StopIteration, EndOfFile):
+                    return
+                except Exception as exc:  # any decoding failure of the mcap library is damage in the file
+                    raise RecordingError(f"{self.path}: corrupt record before byte {f.tell()}: {type(exc).__name__}: {exc}") from None
+                yield record
+
+    def messages(self, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
+        """Messages in file order, decoded; ``topics`` limits them."""
+        from mcap.records import Channel, Message, Schema
+
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        for record in self.records():
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+            elif isinstance(record, Message):
+                if record.channel_id not in channels:
+                    raise RecordingError(f"{self.path}: message at {record.log_time} ns on unknown channel {record.channel_id}")
+                topic, schema = channels[record.channel_id]
+                if topics is not None and topic not in topics:
+                    continue
+                where = f"{self.path}: {topic} message #{record.sequence} at {record.log_time} ns"
+                try:
+                    obj = loads(record.data, where)
+                    decode = _DECODERS.get(schema)
+                    value = decode(obj, where) if decode else obj
+                except MessageError as exc:
+                    raise RecordingError(str(exc)) from None
+                yield RecordedMessage(topic, schema, record.log_time, record.sequence, value)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records by name."""
+        if self._metadata is None:
+            from mcap.records import Metadata
+
+            self._metadata = {r.name: dict(r.metadata) for r in self.records() if isinstance(r, Metadata)}
+        return self._metadata
+
+    def profiles(self) -> dict[HandSide, CalibrationProfile]:
+        """Calibration profiles stored in the file, by hand."""
+        out = {}
+        for name, data in self.metadata().items():
+            if not name.startswith(PROFILE_METADATA_PREFIX):
+                continue
+            where = f"{self.path}: metadata '{name}'"
+            try:
+                profile = profile_from_dict(json.loads(data.get("profile", "")), where)
+            except json.JSONDecodeError as exc:
+                raise RecordingError(f"{where}: not valid JSON ({exc.msg})") from None
+            except ProfileError as exc:
+                raise RecordingError(str(exc)) from None
+            out[profile.hand] = profile
+        return out
+
+    def glove_frames(self, hand: HandSide | str | None = None) -> Iterator[GloveFrame]:
+        """Raw glove frames (one hand, or all in file order)."""
+        for m in self.messages():
+            if isinstance(m.value, GloveFrame) and (hand is None or m.value.hand is HandSide.parse(hand)):
+                yield m.value
+
+    def tracker_poses(self) -> Iterator[RigidBodyPose]:
+        """Tracker samples in file order."""
+        for m in self.messages():
+            if isinstance(m.value, RigidBodyPose):
+                yield m.value
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages per topic (counted by reading the file)."""
+        counts: dict[str, int] = {}
+        for m in self.messages():
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        return counts

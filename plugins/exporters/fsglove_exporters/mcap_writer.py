@@ -1,0 +1,243 @@
+"""MCAP exporter: hand frames for Foxglove, raw glove frames, tracker poses, profiles as metadata.
+
+Topics (``<hand>`` is ``right`` or ``left``):
+
+===========================  ============================  ==========================================
+topic                        schema                        content
+===========================  ============================  ==========================================
+``/hand/<hand>/pose``        ``fsglove.HandPose``          48-DoF pose, β, wrist pose, keypoints, status
+``/hand/<hand>/tf``          ``foxglove.FrameTransforms``  world → wrist → every joint → fingertips
+``/hand/<hand>/scene``       ``foxglove.SceneUpdate``      bones as lines, posed mesh as triangles
+``/glove/<hand>/imu``        ``fsglove.GloveFrame``        every field of every IMU sample (lossless)
+``/tracker/<body>``          ``fsglove.RigidBodyPose``     dorsal tracker samples
+===========================  ============================  ==========================================
+
+Messages are JSON, log times are the frames' host times in ns, chunks are zstd.
+A chunk is closed when it reaches ``chunk_size`` bytes or ``chunk_seconds`` of
+wall time, and written straight to the file descriptor, so a killed writer loses
+at most the open chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from fsglove_sdk import __version__ as sdk_version
+from fsglove_sdk.calibration.profile import CalibrationProfile
+from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
+from fsglove_sdk.hand.fast import FastHand
+from fsglove_sdk.hand.model_data import (
+    FINGERS,
+    JOINT_NAMES,
+    JOINT_PARENTS,
+    KP_INDEX_1,
+    KP_LITTLE_1,
+    KP_MIDDLE_1,
+    KP_RING_1,
+    KP_THUMB_1,
+    KP_WRIST,
+)
+from fsglove_sdk.hand_stream import HandFrame
+from fsglove_sdk.plugin_api import Exporter
+from fsglove_sdk.rotations import axis_angle_to_quat
+
+from fsglove_exporters import __version__
+from fsglove_exporters.codec import (
+    GLOVE_FRAME_SCHEMA,
+    HAND_POSE_SCHEMA,
+    RIGID_BODY_SCHEMA,
+    dumps,
+    encode_glove_frame,
+    encode_hand_frame,
+    encode_rigid_body,
+)
+from fsglove_exporters.foxglove import FRAME_TRANSFORMS_SCHEMA, SCENE_UPDATE_SCHEMA, bones_entity, frame_transform, mesh_entity
+from fsglove_exporters.models import HandModels
+from fsglove_exporters.skeleton import TIP_PARENTS
+
+PROFILE_METADATA_PREFIX = "fsglove.profile."
+"""Metadata record ``fsglove.profile.<hand>`` holds ``{"profile": <profile JSON>}``."""
+RECORDING_METADATA = "fsglove.recording"
+WORLD_FRAME = "world"
+KP_FINGER_BASES = (KP_THUMB_1, KP_INDEX_1, KP_MIDDLE_1, KP_RING_1, KP_LITTLE_1)
+
+BONES = np.array([(KP_WRIST if i == 0 else base + i - 1, base + i) for base in KP_FINGER_BASES for i in range(4)])
+"""``(20, 2)`` keypoint pairs of the bones: wrist → finger base, then along each finger to its tip."""
+
+
+def topic_for(kind: str, name: str) -> str:
+    """Topic of a ``kind`` (``pose``, ``tf``, ``scene``, ``imu``, ``tracker``) for a hand or body ``name``."""
+    if kind == "imu":
+        return f"/glove/{name}/imu"
+    if kind == "tracker":
+        return f"/tracker/{name}"
+    return f"/hand/{name}/{kind}"
+
+
+def joint_frame_id(hand: HandSide, joint: int) -> str:
+    """TF frame of MANO joint ``joint`` of ``hand`` (``right_wrist``, ``right_index1`` ...)."""
+    return f"{hand.value}_{JOINT_NAMES[joint]}"
+
+
+class _DirectFile:
+    """Unbuffered file for the MCAP writer: each write reaches the OS at once (survives SIGKILL)."""
+
+    def __init__(self, path: str) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class McapExporter(Exporter):
+    """Streams hand frames, glove frames and tracker poses into one MCAP file.
+
+    ``write`` takes a ``HandFrame``, a ``GloveFrame`` or a ``RigidBodyPose``.
+
+    Options:
+        profiles: ``CalibrationProfile`` or a list of them, stored as metadata.
+        metadata: ``{str: str}`` written into the ``fsglove.recording`` record.
+        chunk_size: Bytes of uncompressed messages per chunk (default 1 MiB).
+        chunk_seconds: Longest a chunk stays open, wall seconds (default 1.0).
+        mesh_rate_hz: Posed mesh messages per second of stream time (default 10; 0: bones only).
+        model, mano_dir: Hand model choice (see ``HandModels``).
+    """
+
+    name = "mcap"
+    description = "MCAP for Foxglove: pose, TF, scene, raw IMU, tracker channels; profiles as metadata"
+    file_suffix = ".mcap"
+
+    def __init__(self, path: str, options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(str(path), options)
+        from mcap.writer import CompressionType, Writer
+
+        opts = self.options
+        self.chunk_seconds = float(opts.get("chunk_seconds", 1.0))
+        self.mesh_period_ns = 0 if not opts.get("mesh_rate_hz", 10) else round(1e9 / float(opts.get("mesh_rate_hz", 10)))
+        self._models = HandModels(opts)
+        self._file = _DirectFile(self.path)
+        self._writer = Writer(self._file, chunk_size=int(opts.get("chunk_size", 1 << 20)), compression=CompressionType.ZSTD)
+        self._writer.start(profile="fsglove", library=f"fsglove-exporters {__version__}")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self._fast: dict[HandSide, FastHand] = {}
+        self._last_mesh_ns: dict[HandSide, int] = {}
+        self._chunk_opened = time.monotonic()
+        self._closed = False
+        self.counts: dict[str, int] = {}
+        """Messages written per topic."""
+        meta = {"software": f"fsglove-sdk {sdk_version}", "exporter": f"fsglove-exporters {__version__}", "format_version": "1"}
+        meta.update({str(k): str(v) for k, v in dict(opts.get("metadata") or {}).items()})
+        self._writer.add_metadata(RECORDING_METADATA, meta)
+        profiles = opts.get("profiles") or []
+        for profile in [profiles] if isinstance(profiles, CalibrationProfile) else profiles:
+            self.add_profile(profile)
+
+    def add_profile(self, profile: CalibrationProfile) -> None:
+        """Store a calibration profile as ``fsglove.profile.<hand>`` metadata."""
+        self._writer.add_metadata(PROFILE_METADATA_PREFIX + profile.hand.value, {"profile": json.dumps(profile.to_dict())})
+
+    def _channel(self, topic: str, schema: dict[str, Any]) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            name = schema["title"]
+            if name not in self._schemas:
+                self._schemas[name] = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+            cid = self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[name])
+        return cid
+
+    def _add(self, topic: str, schema: dict[str, Any], time_ns: int, message: dict[str, Any]) -> None:
+        cid = self._channel(topic, schema)
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
+        try:
+            data = dumps(message)
+        except ValueError:
+            raise ValueError(f"{self.path}: {topic} message at {time_ns} ns holds NaN or infinity; JSON cannot carry it") from None
+        t = max(int(time_ns), 0)
+        self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=seq)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write(self, frame: Any) -> None:
+        """Append a ``HandFrame``, ``GloveFrame`` or ``RigidBodyPose``."""
+        if self._closed:
+            raise ValueError(f"{self.path}: exporter is closed")
+        if isinstance(frame, HandFrame):
+            self._write_hand(frame)
+        elif isinstance(frame, GloveFrame):
+            hand = HandSide.parse(frame.hand)
+            self._add(topic_for("imu", hand.value), GLOVE_FRAME_SCHEMA, frame.frame_time_ns, encode_glove_frame(frame))
+        elif isinstance(frame, RigidBodyPose):
+            self._add(topic_for("tracker", frame.body), RIGID_BODY_SCHEMA, frame.host_time_ns, encode_rigid_body(frame))
+        else:
+            raise TypeError(f"McapExporter.write: expected HandFrame, GloveFrame or RigidBodyPose, got {type(frame).__name__}")
+        if time.monotonic() - self._chunk_opened >= self.chunk_seconds:
+            self.flush()
+
+    def _write_hand(self, frame: HandFrame) -> None:
+        hand, t = frame.hand, frame.frame_time_ns
+        skel = self._models.skeleton(frame)
+        self._add(topic_for("pose", hand.value), HAND_POSE_SCHEMA, t, encode_hand_frame(frame))
+        local_q = axis_angle_to_quat(np.asarray(frame.pose, dtype=float))
+        transforms = [frame_transform(t, WORLD_FRAME, joint_frame_id(hand, 0), frame.world_p_wrist, frame.world_q_wrist)]
+        for j in range(1, 16):
+            transforms.append(frame_transform(t, joint_frame_id(hand, int(JOINT_PARENTS[j])), joint_frame_id(hand, j),
+                                              skel.parent_p_joint[j], local_q[j]))  # fmt: skip
+        for f, finger in enumerate(FINGERS):
+            transforms.append(frame_transform(t, joint_frame_id(hand, int(TIP_PARENTS[f])), f"{hand.value}_{finger}_tip",
+                                              skel.distal_p_tip[f], np.array([1.0, 0.0, 0.0, 0.0])))  # fmt: skip
+        self._add(topic_for("tf", hand.value), FRAME_TRANSFORMS_SCHEMA, t, {"transforms": transforms})
+        entities = [bones_entity(t, WORLD_FRAME, f"{hand.value}_bones", np.asarray(frame.keypoints, dtype=float)[BONES])]
+        last = self._last_mesh_ns.get(hand)
+        # Frames between mesh updates carry only the bones entity, so the last mesh stays shown.
+        if self.mesh_period_ns and (last is None or t - last >= self.mesh_period_ns):
+            self._last_mesh_ns[hand] = t
+            model = self._models.model(hand)
+            vertices = frame.vertices
+            if vertices is None:
+                fast = self._fast.get(hand)
+                if fast is None:
+                    fast = self._fast[hand] = FastHand(model, skel.betas)
+                vertices = fast.forward(frame.pose, transl=np.asarray(frame.world_p_wrist) - skel.rest_joints[0])[0]
+            entities.append(mesh_entity(t, WORLD_FRAME, f"{hand.value}_mesh", vertices, model.faces))
+        self._add(topic_for("scene", hand.value), SCENE_UPDATE_SCHEMA, t, {"deletions": [], "entities": entities})
+
+    def flush(self) -> None:
+        """Close the open chunk and hand it to the OS."""
+        if not self._closed:
+            self._writer.flush()
+            self._chunk_opened = time.monotonic()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
