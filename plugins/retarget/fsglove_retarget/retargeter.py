@@ -1,0 +1,358 @@
+"""Shape-aware, pinch-preserving fingertip retargeting with mink differential IK.
+
+Per frame: the calibrated hand's keypoints go into the wrist frame; each robot
+finger gets a target at its base plus the driving human finger's base→tip
+vector, turned into the robot palm frame and scaled by the robot/user finger
+length (from the user's own rest skeleton, not one global constant). When the
+human thumb pulp comes within ``pinch_release_m`` of a finger pulp, the robot
+thumb target is blended onto that finger's target and a ``RelativeFrameTask``
+pulls the two robot tips together (fully at ``pinch_full_m``), so a touching
+human pinch closes on the robot wherever the two tips can meet. mink then runs
+a few IK iterations (fingertip ``FrameTask``s, a ``PostureTask``,
+``ConfigurationLimit``), warm started from the previous frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import mink
+import numpy as np
+
+from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand.model_data import FINGERS, HandModelData
+from fsglove_sdk.plugin_api import API_VERSION, Retargeter
+
+from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
+from fsglove_retarget.robot import TIP_SITE, RobotHand, chain_points, load_robot, palm_pose
+from fsglove_retarget.targets import (
+    FINGER_KEYPOINTS,
+    MIRROR_X,
+    HumanSkeleton,
+    canonical_palm_frame,
+    human_skeleton,
+    pulp_points,
+    scaled_targets,
+    smoothstep_weight,
+    wrist_frame_points,
+)
+
+_DT = 1.0
+"""mink integrates v·dt; the IK step is a displacement, so dt only scales v."""
+
+
+@dataclass(frozen=True)
+class RetargetOptions:
+    """Tuning of the retargeter.
+
+    Attributes:
+        iterations: IK iterations per frame (warm started).
+        position_cost: Fingertip position task cost (per metre of error).
+        pinch_cost: Cost of the thumb-to-finger tip task at full pinch (per metre).
+        pinch_release: Fraction of the pinching tips' own position cost dropped at full pinch.
+        posture_cost: Pull toward the neutral posture, per rad.
+        damping: Levenberg–Marquardt damping of the QP.
+        limit_gain: ``ConfigurationLimit`` gain in (0, 1].
+        pinch_full_m: Thumb–finger pulp distance at or under which the robot tips are driven together, m.
+        pinch_release_m: Distance at or over which the pinch blend is off, m.
+        smoothing: Exponential filter on the output, 0 (off) to < 1 (weight of the previous output).
+        max_reach: Targets farther from a finger's base than this × its length are pulled in.
+        solver: QP solver for ``mink.solve_ik``.
+    """
+
+    iterations: int = 3
+    position_cost: float = 1.0
+    pinch_cost: float = 10.0
+    pinch_release: float = 0.97
+    posture_cost: float = 2e-3
+    damping: float = 1e-5
+    limit_gain: float = 0.95
+    pinch_full_m: float = 0.012
+    pinch_release_m: float = 0.030
+    smoothing: float = 0.0
+    max_reach: float = 1.2
+    solver: str = "daqp"
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1:
+            raise ValueError(f"RetargetOptions.iterations must be ≥ 1, got {self.iterations}")
+        if not 0.0 < self.pinch_full_m < self.pinch_release_m:
+            raise ValueError(f"RetargetOptions: need 0 < pinch_full_m < pinch_release_m, got {self.pinch_full_m}, {self.pinch_release_m}")
+        if not 0.0 <= self.smoothing < 1.0:
+            raise ValueError(f"RetargetOptions.smoothing must be in [0, 1), got {self.smoothing}")
+
+
+@dataclass(frozen=True)
+class RetargetDiagnostics:
+    """What happened on one frame.
+
+    Attributes:
+        tip_error_m: Robot finger → distance of its tip from its (pinch-blended) target, m.
+        pinch_weight: Robot finger (non-thumb) → pinch blend 0..1.
+        pinch_distance_m: Robot finger → human thumb–finger pulp distance, m.
+        limit_hits: Joints at (within 1 mrad of) a limit.
+        valid_input: False when the frame held NaN/inf or had no usable keypoints (output held).
+        solver_ok: False when the QP failed (output held).
+        message: Human-readable note for invalid frames, else ``""``.
+    """
+
+    tip_error_m: dict[str, float]
+    pinch_weight: dict[str, float]
+    pinch_distance_m: dict[str, float]
+    limit_hits: tuple[str, ...]
+    valid_input: bool = True
+    solver_ok: bool = True
+    message: str = ""
+
+    @property
+    def pinched(self) -> tuple[str, ...]:
+        """Robot fingers whose pinch blend is at least one half."""
+        return tuple(f for f, w in self.pinch_weight.items() if w >= 0.5)
+
+
+@dataclass(frozen=True)
+class RetargetResult:
+    """Robot joint positions for one hand frame.
+
+    Attributes:
+        frame_time_ns: Time of the hand frame, ns.
+        joint_names: Joint order of ``positions``.
+        positions: ``(J,)`` joint positions, rad (or m).
+        hardware: Motor command vector in the config's hardware order, offset applied.
+        targets: Robot finger → ``(3,)`` tip target in the palm frame, m.
+        diagnostics: Per-frame diagnostics.
+    """
+
+    frame_time_ns: int
+    joint_names: tuple[str, ...]
+    positions: np.ndarray
+    hardware: np.ndarray
+    targets: dict[str, np.ndarray]
+    diagnostics: RetargetDiagnostics
+
+    def named(self) -> dict[str, float]:
+        """Joint name → position."""
+        return {n: float(v) for n, v in zip(self.joint_names, self.positions)}
+
+
+@dataclass
+class _Mapping:
+    """Human ↔ robot alignment for one user shape."""
+
+    skeleton: HumanSkeleton
+    palm_R_human: np.ndarray
+    scale: dict[str, float]
+
+
+@dataclass
+class _Robot:
+    """Robot-side constants: palm pose and per-finger base/length at the neutral posture."""
+
+    world_R_palm: np.ndarray
+    world_p_palm: np.ndarray
+    base: dict[str, np.ndarray] = field(default_factory=dict)
+    length: dict[str, float] = field(default_factory=dict)
+    tip: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _robot_geometry(hand: RobotHand) -> _Robot:
+    world_R_palm, world_p_palm = palm_pose(hand)
+    geo = _Robot(world_R_palm, world_p_palm)
+    for f in hand.config.fingers:
+        palm_pts = (chain_points(hand, f.name, hand.neutral) - world_p_palm) @ world_R_palm
+        geo.base[f.name] = palm_pts[0]
+        geo.tip[f.name] = palm_pts[-1]
+        geo.length[f.name] = float(np.linalg.norm(np.diff(palm_pts, axis=0), axis=1).sum())
+    return geo
+
+
+class MinkRetargeter(Retargeter):
+    """Fingertip retargeting onto a URDF robot hand (LEAP right/left built in) with mink.
+
+    Args:
+        robot: ``"leap_right"``, ``"leap_left"``, a robot config ``.toml`` path, or a ``RobotHandConfig``.
+        model: Human hand model for the user's rest skeleton (default: ``load_hand_model`` of the frame's hand).
+        options: IK and pinch tuning.
+    """
+
+    name = "mink"
+    description = "Shape-aware, pinch-preserving fingertip IK onto LEAP or any URDF hand (mink)"
+    api_version = API_VERSION
+
+    def __init__(self, robot: "str | RobotHandConfig" = "leap_right", model: HandModelData | None = None,
+                 options: RetargetOptions | None = None) -> None:  # fmt: skip
+        self.config = robot_config(robot)
+        self.hand = load_robot(self.config)
+        self.options = options or RetargetOptions()
+        self._model = model
+        self._geo = _robot_geometry(self.hand)
+        self._thumb = next((f.name for f in self.config.fingers if f.human == "thumb"), None)
+        self._long = sorted((f for f in self.config.fingers if f.human != "thumb"), key=lambda f: FINGERS.index(f.human))
+        if len(self._long) < 2:
+            raise RobotConfigError(f"{self.config.name}: need at least two non-thumb fingers to align the palm")
+        self._mappings: dict[tuple[str, bytes], _Mapping] = {}
+        m = self.hand.model
+        self._conf = mink.Configuration(m)
+        self._tasks = {f.name: mink.FrameTask(TIP_SITE.format(f.name), "site", position_cost=self.options.position_cost, orientation_cost=0.0)
+                       for f in self.config.fingers}  # fmt: skip
+        self._posture = mink.PostureTask(m, cost=self.options.posture_cost)
+        self._limits = [mink.ConfigurationLimit(m, gain=self.options.limit_gain)]
+        self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else None
+        self._task_list = list(self._tasks.values()) + [self._posture]
+        self._pinch_tasks = {}
+        if self._thumb is not None:
+            for f in self._long:
+                task = mink.RelativeFrameTask(TIP_SITE.format(self._thumb), "site", TIP_SITE.format(f.name), "site",
+                                              position_cost=0.0, orientation_cost=0.0)  # fmt: skip
+                task.set_target(mink.SE3.identity())
+                self._pinch_tasks[f.name] = task
+        self.reset()
+
+    def joint_names(self) -> list[str]:
+        """Actuated robot joints, URDF order (the order of ``RetargetResult.positions``)."""
+        return list(self.hand.joint_names)
+
+    def reset(self) -> None:
+        """Forget the previous frame: the next starts from the relaxed posture."""
+        relaxed = self.hand.relaxed
+        q0 = self.hand.qpos_from_named(relaxed)
+        self._conf.update(q0)
+        self._posture.set_target(q0)
+        self._last = relaxed.copy()
+        self._last_targets = {f: self._geo.tip[f].copy() for f in self._geo.tip}
+        self.invalid_frames = 0
+        self.solver_failures = 0
+
+    def retarget(self, frame: Any) -> Mapping[str, float]:
+        """Joint name → position for one ``HandFrame`` (the plugin protocol)."""
+        return self.step(frame).named()
+
+    def _mapping(self, hand: HandSide, betas: np.ndarray) -> _Mapping:
+        key = (hand.value, np.asarray(betas, dtype=float).tobytes())
+        cached = self._mappings.get(key)
+        if cached is not None:
+            return cached
+        model = self._model if self._model is not None and self._model.hand is hand else load_hand_model(hand)
+        skel = human_skeleton(model, betas, mirror=hand.value != self.config.hand)
+        kp = skel.rest_keypoints
+        humans = [f.human for f in self._long]
+        human_frame = canonical_palm_frame(kp[[FINGER_KEYPOINTS[h][0] for h in humans]], kp[[FINGER_KEYPOINTS[h][3] for h in humans]])
+        robot_frame = canonical_palm_frame(np.array([self._geo.base[f.name] for f in self._long]), np.array([self._geo.tip[f.name] for f in self._long]))
+        scale = {f.name: f.scale_factor * self._geo.length[f.name] / skel.finger_length[f.human] for f in self.config.fingers}
+        mapping = _Mapping(skel, robot_frame @ human_frame.T, scale)
+        if len(self._mappings) > 8:
+            self._mappings.clear()
+        self._mappings[key] = mapping
+        return mapping
+
+    def _held(self, frame_time_ns: int, message: str, valid_input: bool, solver_ok: bool) -> RetargetResult:
+        diag = RetargetDiagnostics({f: float("nan") for f in self._tasks}, {}, {}, self._limit_hits(self._last), valid_input, solver_ok, message)
+        return RetargetResult(frame_time_ns, self.hand.joint_names, self._last.copy(), self.hand.hardware_vector(self._last),
+                              {f: t.copy() for f, t in self._last_targets.items()}, diag)  # fmt: skip
+
+    def _limit_hits(self, q: np.ndarray) -> tuple[str, ...]:
+        hit = (q <= self.hand.lower + 1e-3) | (q >= self.hand.upper - 1e-3)
+        return tuple(n for n, h in zip(self.hand.joint_names, hit) if h)
+
+    def targets(self, frame: Any) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, float]]:
+        """Palm-frame tip targets (pinch-blended), pinch weights and pulp distances for a valid frame."""
+        mapping = self._mapping(frame.hand, frame.betas)
+        wrist_kp = wrist_frame_points(frame.keypoints, frame.world_q_wrist, frame.keypoints[0])
+        pulp = pulp_points(wrist_kp, frame.pose, mapping.skeleton)
+        if mapping.skeleton.mirrored:
+            wrist_kp = wrist_kp * MIRROR_X
+        pairs = [(f.name, f.human) for f in self.config.fingers]
+        targets = scaled_targets(wrist_kp, pairs, mapping.skeleton, mapping.palm_R_human, self._geo.base, mapping.scale)
+        for f in self.config.fingers:
+            reach = self.options.max_reach * self._geo.length[f.name]
+            d = targets[f.name] - self._geo.base[f.name]
+            n = float(np.linalg.norm(d))
+            if n > reach:
+                targets[f.name] = self._geo.base[f.name] + d * (reach / n)
+        weights: dict[str, float] = {}
+        distances: dict[str, float] = {}
+        if self._thumb is not None:
+            thumb_pulp = pulp[FINGERS.index("thumb")]
+            thumb_target = targets[self._thumb]
+            pull = np.zeros(3)
+            total = 0.0
+            for f in self._long:
+                d = float(np.linalg.norm(pulp[FINGERS.index(f.human)] - thumb_pulp))
+                w = float(smoothstep_weight(d, self.options.pinch_full_m, self.options.pinch_release_m))
+                distances[f.name], weights[f.name] = d, w
+                pull += w * (targets[f.name] - thumb_target)
+                total += w
+            targets[self._thumb] = thumb_target + pull / max(1.0, total)
+        return targets, weights, distances
+
+    def step(self, frame: Any) -> RetargetResult:
+        """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged)."""
+        t_ns = int(getattr(frame, "frame_time_ns", 0) or 0)
+        try:
+            kp = np.asarray(frame.keypoints, dtype=float)
+            finite = kp.shape == (21, 3) and np.isfinite(kp).all()
+            finite = finite and np.isfinite(np.asarray(frame.world_q_wrist, dtype=float)).all() and np.isfinite(np.asarray(frame.pose, dtype=float)).all()
+            finite = finite and np.isfinite(np.asarray(frame.betas, dtype=float)).all()
+        except (AttributeError, TypeError, ValueError) as exc:
+            self.invalid_frames += 1
+            return self._held(t_ns, f"not a hand frame: {exc}", False, True)
+        if not finite:
+            self.invalid_frames += 1
+            return self._held(t_ns, "keypoints, wrist rotation, pose or betas not finite (or keypoints not (21, 3))", False, True)
+        targets, weights, distances = self.targets(frame)
+        geo = self._geo
+        thumb_w = max(weights.values(), default=0.0)
+        for name, task in self._tasks.items():
+            task.set_target(mink.SE3.from_translation(geo.world_R_palm @ targets[name] + geo.world_p_palm))
+            # A pinch hands the two tips over to the relative task: the robot's pinch point is
+            # wherever its tips can meet, not the scaled human one.
+            w = thumb_w if name == self._thumb else weights.get(name, 0.0)
+            task.set_position_cost(self.options.position_cost * (1.0 - self.options.pinch_release * w))
+        tasks = list(self._task_list)
+        for name, w in weights.items():
+            if w > 0.0:
+                self._pinch_tasks[name].set_position_cost(self.options.pinch_cost * w)
+                tasks.append(self._pinch_tasks[name])
+        ok = True
+        try:
+            for _ in range(self.options.iterations):
+                v = mink.solve_ik(self._conf, tasks, _DT, self.options.solver, damping=self.options.damping,
+                                  limits=self._limits, constraints=self._constraints)  # fmt: skip
+                self._conf.integrate_inplace(v, _DT)
+        except mink.NoSolutionFound:
+            ok = False
+            self.solver_failures += 1
+            self._conf.update(self.hand.qpos_from_named(self._last))
+        q = np.clip(self._conf.q[self.hand.qpos_index], self.hand.lower, self.hand.upper)
+        if self.options.smoothing > 0.0:
+            q = self.options.smoothing * self._last + (1.0 - self.options.smoothing) * q
+            self._conf.update(self.hand.qpos_from_named(q))
+        self._last = q
+        self._last_targets = targets
+        data = self._conf.data
+        errors = {}
+        for name, sid in self.hand.tip_sites.items():
+            world_p = geo.world_R_palm @ targets[name] + geo.world_p_palm
+            errors[name] = float(np.linalg.norm(data.site_xpos[sid] - world_p))
+        diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held")
+        return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self.hand.hardware_vector(q), targets, diag)
+
+    def stream(self, frames: Iterable[Any]) -> Iterator[RetargetResult]:
+        """Iterator API: one result per hand frame."""
+        for frame in frames:
+            yield self.step(frame)
+
+    def run(self, frames: Iterable[Any], on_result: Callable[[RetargetResult], object]) -> int:
+        """Callback API: call ``on_result`` for each hand frame; returns the count."""
+        n = 0
+        for result in self.stream(frames):
+            on_result(result)
+            n += 1
+        return n
+
+    def with_options(self, **changes: Any) -> "MinkRetargeter":
+        """A new retargeter on the same robot and model with some options changed."""
+        return MinkRetargeter(self.config, self._model, replace(self.options, **changes))

@@ -1,0 +1,123 @@
+"""Human → robot fingertip targets: pure numpy on keypoints, no robot library.
+
+Frames: the human *wrist frame* is the hand model's rest frame carried by the
+wrist (origin at the wrist joint; a point ``x`` of the model world is
+``world_R_wrist.T @ (x - world_p_wrist)``). The robot *palm frame* is the
+config's palm link. A *canonical palm frame* (columns: forward along the
+fingers, across from the first to the last long finger's base, and their cross
+product) is built on both hands from their rest geometry, which aligns the two
+without per-robot hand tuning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fsglove_sdk.hand.fast import FastHand
+from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, KP_TIPS, KP_WRIST, HandModelData
+from fsglove_sdk.rotations import axis_angle_to_matrix, quat_to_matrix
+
+FINGER_KEYPOINTS = {finger: (KP_TIPS[i] - 3, KP_TIPS[i] - 2, KP_TIPS[i] - 1, KP_TIPS[i]) for i, finger in enumerate(FINGERS)}
+"""OpenPose keypoints of each finger, base (MCP; CMC for the thumb) to tip."""
+
+MIRROR_X = np.array([-1.0, 1.0, 1.0])
+"""Multiply wrist-frame points by this to swap a left hand for a right one (DESIGN §3: the x-mirror)."""
+
+
+def wrist_frame_points(world_p: np.ndarray, world_q_wrist: np.ndarray, world_p_wrist: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` model-world points, m, expressed in the wrist frame."""
+    world_R_wrist = quat_to_matrix(np.asarray(world_q_wrist, dtype=float))
+    return (np.asarray(world_p, dtype=float) - world_p_wrist) @ world_R_wrist
+
+
+def canonical_palm_frame(bases: np.ndarray, tips: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` frame (columns forward, across, normal) from ``(F, 3)`` long-finger bases and tips at rest, F ≥ 2."""
+    forward = tips.mean(0) - bases.mean(0)
+    forward /= np.linalg.norm(forward)
+    across = bases[-1] - bases[0]
+    across = across - forward * (across @ forward)
+    across /= np.linalg.norm(across)
+    return np.column_stack([forward, across, np.cross(forward, across)])
+
+
+def smoothstep_weight(distance: np.ndarray, full: float, released: float) -> np.ndarray:
+    """1 at ``distance ≤ full``, 0 at ``≥ released``, C¹-smooth between (the pinch blend)."""
+    x = np.clip((released - np.asarray(distance, dtype=float)) / (released - full), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass(frozen=True)
+class HumanSkeleton:
+    """One user's rest hand in the wrist frame, from the hand model and their shape.
+
+    Attributes:
+        rest_keypoints: ``(21, 3)`` rest keypoints, wrist frame (x-mirrored when ``mirrored``), m.
+        finger_length: Finger → summed bone length base→tip, m.
+        pulp_offset: ``(5, 3)`` fingertip pulp centroid relative to the distal joint, distal link rest frame of the hand's own model, m (``FINGERS`` order).
+        mirrored: True when the skeleton was x-mirrored to match a robot of the other side.
+    """
+
+    rest_keypoints: np.ndarray
+    finger_length: dict[str, float]
+    pulp_offset: np.ndarray
+    mirrored: bool
+
+
+def human_skeleton(model: HandModelData, betas: np.ndarray, mirror: bool = False) -> HumanSkeleton:
+    """The rest skeleton of shape ``betas`` ``(S,)``; ``mirror`` flips x (left ↔ right)."""
+    hand = FastHand(model, betas)
+    _, joints, kp = hand.forward(np.zeros((16, 3)), with_vertices=False)
+    rest = kp - joints[KP_WRIST]
+    lengths = {f: float(np.linalg.norm(np.diff(rest[list(FINGER_KEYPOINTS[f])], axis=0), axis=1).sum()) for f in FINGERS}
+    pulp = np.empty((len(FINGERS), 3))
+    for i, f in enumerate(FINGERS):
+        centroid = hand.v_shaped[model.vertex_groups[f"pulp_{f}"]].mean(0)
+        pulp[i] = centroid - hand.joints_rest[FINGER_JOINTS[f][2]]
+    if mirror:
+        rest = rest * MIRROR_X
+    return HumanSkeleton(rest, lengths, pulp, mirror)
+
+
+def pulp_points(wrist_kp: np.ndarray, pose: np.ndarray, skeleton: HumanSkeleton) -> np.ndarray:
+    """``(5, 3)`` fingertip pulp centroids in the wrist frame from wrist-frame keypoints and the ``(16, 3)`` pose.
+
+    Both are in the hand's own model frame (never mirrored): pinch distances do not depend on the side.
+    """
+    R = axis_angle_to_matrix(np.asarray(pose, dtype=float))
+    out = np.empty((len(FINGERS), 3))
+    for i, f in enumerate(FINGERS):
+        a, b, c = FINGER_JOINTS[f]
+        out[i] = wrist_kp[FINGER_KEYPOINTS[f][2]] + R[a] @ R[b] @ R[c] @ skeleton.pulp_offset[i]
+    return out
+
+
+def scaled_targets(
+    wrist_kp: np.ndarray,
+    fingers: list[tuple[str, str]],
+    skeleton: HumanSkeleton,
+    palm_R_human: np.ndarray,
+    robot_base: dict[str, np.ndarray],
+    scale: dict[str, float],
+) -> dict[str, np.ndarray]:
+    """Robot fingertip targets in the palm frame, m.
+
+    Each robot finger's target is its base plus the driving human finger's
+    base→tip vector (wrist frame), turned into the palm frame and scaled by
+    robot/human finger length: ``palm_p_tip = palm_p_base + s · palm_R_human · (h_tip − h_base)``.
+
+    Args:
+        wrist_kp: ``(21, 3)`` keypoints in the wrist frame, m.
+        fingers: ``(robot finger, human finger)`` pairs.
+        skeleton: The user's rest skeleton.
+        palm_R_human: ``(3, 3)`` rotation from the human wrist frame to the robot palm frame.
+        robot_base: Robot finger → ``(3,)`` base joint position in the palm frame, m.
+        scale: Robot finger → length ratio robot/human.
+    """
+    out = {}
+    for robot_finger, human in fingers:
+        base_kp, *_, tip_kp = FINGER_KEYPOINTS[human]
+        v = wrist_kp[tip_kp] - wrist_kp[base_kp]
+        out[robot_finger] = robot_base[robot_finger] + scale[robot_finger] * (palm_R_human @ v)
+    return out
