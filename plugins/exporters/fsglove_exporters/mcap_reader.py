@@ -196,3 +196,20 @@ class Recording:
         for m in self.messages():
             counts[m.topic] = counts.get(m.topic, 0) + 1
         return counts
+
+    def glove_frame_count(self) -> int | None:
+        """Glove frames in the file from its summary statistics; ``None`` when truncated (no summary)."""
+        if self.truncated:
+            return None
+        from mcap.reader import make_reader
+
+        with open(self.path, "rb") as f:
+            try:
+                summary = make_reader(f).get_summary()
+            except Exception as exc:  # a footer that points at garbage
+                raise RecordingError(f"{self.path}: unreadable summary section: {type(exc).__name__}: {exc}") from None
+        if summary is None or summary.statistics is None:
+            return None
+        ids = {cid for cid, ch in summary.channels.items() if summary.schemas.get(ch.schema_id) is not None
+               and summary.schemas[ch.schema_id].name == GLOVE_FRAME_SCHEMA_NAME}  # fmt: skip
+        return sum(n for cid, n in summary.statistics.channel_message_counts.items() if cid in ids)

@@ -1,0 +1,139 @@
+"""``fsglove export``: convert an MCAP recording offline through the hand stream into another format.
+
+The recording's glove frames run through ``HandTracker`` with the profile given by
+``--profile`` (or the one stored in the recording) and go to the exporter plugin
+named by ``--to`` (``bvh``, ``openvr``, ``mcap`` or any installed one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "export",
+        help="convert a recording to BVH, OpenVR-style JSON, MCAP or another installed format",
+        description="Run a recording's glove frames through the calibrated hand stream and write them with an "
+        "exporter plugin. A format that holds one hand (BVH) gets one file per hand.",
+    )
+    p.add_argument("recording", type=Path, help="an .mcap file written by 'fsglove record'")
+    p.add_argument("--to", required=True, help="exporter plugin: bvh, openvr, mcap, ...")
+    p.add_argument("-o", "--output", type=Path, default=None, help="output file (default: next to the recording)")
+    p.add_argument("--profile", action="append", default=[], type=Path,
+                   help="calibration profile (repeatable; default: the profiles stored in the recording)")  # fmt: skip
+    p.add_argument("--hand", choices=("right", "left"), default=None, help="export only this hand")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="exporter option (VALUE parsed as JSON when it can be, e.g. scale=100, lines=true)")  # fmt: skip
+    p.add_argument("--strict", action="store_true", help="refuse a truncated recording instead of exporting what it holds")
+    p.set_defaults(func=run)
+
+
+def _options(pairs: list[str]) -> dict[str, object]:
+    from fsglove_sdk.cli.main import CliError
+
+    out: dict[str, object] = {}
+    for pair in pairs:
+        key, eq, value = pair.partition("=")
+        if not eq or not key:
+            raise CliError(f"--option {pair!r}: expected KEY=VALUE")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _output_for(args: argparse.Namespace, suffix: str, hand: str | None) -> Path:
+    base = args.output
+    if base is None:
+        stem = args.recording.with_suffix("")
+        base = stem.with_name(stem.name + ("_export" if suffix == args.recording.suffix else "") + suffix)
+    return base if hand is None else base.with_name(f"{base.stem}_{hand}{base.suffix}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from fsglove_sdk.calibration.profile import ProfileError, load_profile
+    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
+    from fsglove_sdk.hand import load_hand_model
+    from fsglove_sdk.hand_stream import HandTracker
+    from fsglove_sdk.plugin_api import GROUP_EXPORTERS
+    from fsglove_sdk.registry import PluginError, load
+
+    try:
+        exporter_cls = load(GROUP_EXPORTERS, args.to)
+        from fsglove_exporters.mcap_reader import Recording, RecordingError
+    except PluginError as exc:
+        raise CliError(str(exc)) from None
+    except ImportError:
+        raise CliError("reading recordings needs the fsglove-exporters plugin (pip install fsglove-exporters)") from None
+    options = _options(args.option)
+    try:
+        recording = Recording(args.recording, strict=args.strict)
+        stored = recording.profiles()
+        given = {p.hand: p for p in (load_profile(path) for path in args.profile)}
+    except (RecordingError, ProfileError) as exc:
+        raise CliError(str(exc)) from None
+    profiles = {**stored, **given}
+    if recording.truncated:
+        print(f"fsglove export: warning: {args.recording} ends early (the recorder did not finish); "
+              f"exporting what its complete chunks hold")  # fmt: skip
+    hands = [HandSide.parse(args.hand)] if args.hand else None
+    trackers = {}
+    total = recording.glove_frame_count()
+    per_hand_files = args.to == "bvh"
+    exporters: dict[object, object] = {}
+    pending_poses: list = []
+    written = 0
+    try:
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()) as bar:
+            task = bar.add_task(f"export {args.recording.name} → {args.to}", total=total)
+            for message in recording.messages():
+                value = message.value
+                if not isinstance(value, GloveFrame):
+                    if args.to == "mcap" and isinstance(value, RigidBodyPose):
+                        pending_poses.append(value)
+                    continue
+                bar.advance(task)
+                hand = value.hand
+                if hands is not None and hand not in hands:
+                    continue
+                if hand not in trackers:
+                    if hand not in profiles:
+                        raise CliError(f"{args.recording}: no calibration profile for the {hand.value} hand; "
+                                       f"pass --profile or record with --profile")  # fmt: skip
+                    try:
+                        trackers[hand] = HandTracker(profiles[hand], load_hand_model(hand))
+                    except (ValueError, FileNotFoundError) as exc:
+                        raise CliError(f"{hand.value} hand: {exc}") from None
+                key = hand if per_hand_files else None
+                if key not in exporters:
+                    out = _output_for(args, exporter_cls.file_suffix, hand.value if per_hand_files else None)
+                    extra = {"profiles": list(profiles.values())} if args.to == "mcap" else {}
+                    try:
+                        exporters[key] = exporter_cls(str(out), {**extra, **options})
+                    except (OSError, ValueError) as exc:
+                        raise CliError(f"{out}: {exc}") from None
+                exporter = exporters[key]
+                if args.to == "mcap":
+                    for pose in pending_poses:
+                        exporter.write(pose)
+                    pending_poses.clear()
+                    exporter.write(value)
+                exporter.write(trackers[hand].process(value))
+                written += 1
+    except RecordingError as exc:
+        raise CliError(f"{exc} (frames exported before it are kept)") from None
+    finally:
+        for exporter in exporters.values():
+            exporter.close()
+    if not written:
+        raise CliError(f"{args.recording}: no glove frames" + (f" of the {args.hand} hand" if args.hand else "") + " to export")
+    for exporter in exporters.values():
+        print(f"wrote {exporter.path}")
+    return 0
