@@ -147,7 +147,19 @@ def calibrate(
     if functional is not None:
         functional = functional[~np.isnan(functional).any(axis=(1, 2))]
     pose = solve_pose_calibration(capture.reference_holds(), frames, hand, functional, pose_options)
-    check_pose_calibration(pose, limits)
+    try:
+        check_pose_calibration(pose, limits)
+    except CalibrationRefused:
+        # A glove on the other hand can look almost plausible (a 180° heading absorbs the
+        # mirrored mounting); the other hand's fit tells.
+        other = HandSide.LEFT if hand is HandSide.RIGHT else HandSide.RIGHT
+        alt = solve_pose_calibration(capture.reference_holds(), frames, other, functional, pose_options)
+        if alt.cost < 0.5 * pose.cost:
+            raise CalibrationRefused(
+                f"the data fit a {other.value} hand far better than a {hand.value} one (cost {alt.cost:.0f} vs "
+                f"{pose.cost:.0f}): is this the {other.value} glove? Calibrate it as the {other.value} hand."
+            ) from None
+        raise
 
     pinch_poses = {
         finger: pose_from_link_rotations(link_rotations_from_imus(q, pose))

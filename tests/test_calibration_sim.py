@@ -1,0 +1,120 @@
+"""DiffHCal end to end on simulated users: accuracy against ground truth and every refusal path."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fsglove_sdk.calibration.calibrate import CalibrationRefused, calibrate
+from fsglove_sdk.calibration.session import CalibrationSession, StepState
+from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand.anatomy import model_joint_frames
+from fsglove_sdk.hand_stream import HandTracker
+from fsglove_sdk.metrics import joint_angle_error
+from fsglove_sdk.sim.calibration_user import perform_calibration, subject_betas
+from fsglove_sdk.sim.imu_model import draw_wearing, get_profile
+from fsglove_sdk.sim.motion import MotionSpec, generate_motion
+from fsglove_sdk.sim.offline import WearingDynamics, glove_frames_from_motion
+
+
+@dataclasses.dataclass
+class Scene:
+    model: object
+    wearing: object
+    frames: list
+    free_frames: list
+    free_pose: np.ndarray
+
+
+def _scene(hand, seed):
+    model = load_hand_model(hand)
+    rng = np.random.default_rng(seed)
+    performance = perform_calibration(model, subject_betas(seed), rng)
+    wearing = draw_wearing(get_profile("hi229"), rng, hand)
+    dynamics = WearingDynamics(seed=seed)
+    frames, _ = glove_frames_from_motion(performance.motion, wearing, "hi229", rng, dynamics)
+    free = generate_motion(MotionSpec(duration_s=8.0), rng, hand, frames=model_joint_frames(model))
+    free_frames, _ = glove_frames_from_motion(free, wearing, "hi229", rng, dynamics, t0_ns=int(performance.motion.times_ns[-1]) + 10_000_000)
+    return Scene(model, wearing, frames, free_frames, free.pose)
+
+
+@pytest.fixture(scope="module", params=["right", "left"])
+def scene(request):
+    return _scene(request.param, seed=21 if request.param == "right" else 22)
+
+
+def _capture(frames):
+    session = CalibrationSession()
+    for frame in frames:
+        session.feed(frame)
+    assert session.complete, f"session stopped at {session.current.name}"
+    return session.capture
+
+
+def test_calibrated_stream_meets_accuracy_on_a_simulated_user(scene):
+    result = calibrate(_capture(scene.frames), scene.model, solve_shape=False)
+    tracker = HandTracker(result.profile, scene.model)
+    est = np.stack([tracker.process(f).pose for f in scene.free_frames])
+    err = np.rad2deg(joint_angle_error(est[:, 1:], scene.free_pose[:, 1:]))
+    # hi229 noise, σ = 2° finger imprecision: the study's targets are mean ≤ 2°, p95 ≤ 5°;
+    # one subject and 8 s of motion vary, so allow a margin.
+    assert err.mean() < 2.6 and np.percentile(err, 95) < 6.0, (err.mean(), np.percentile(err, 95))
+    assert result.profile.hand is scene.model.hand
+    # The per-IMU headings disagree by up to ±10° and the solver sees it.
+    true_h = scene.wearing.heading_rad
+    assert result.pose.heading_spread_deg() == pytest.approx(np.rad2deg(true_h.max() - true_h.min()), abs=4.0)
+
+
+def test_a_hold_that_moved_is_rejected_naming_the_imu(scene):
+    frames = [dataclasses.replace(f, samples=list(f.samples)) for f in scene.frames[:260]]
+    session = CalibrationSession()
+    messages = []
+    for i, frame in enumerate(frames):
+        if 200 <= i < 210:  # inside the rest hold (130..290), after stillness was detected
+            sample = frame.samples[8]
+            frame.samples[8] = dataclasses.replace(sample, gyro=np.array([0.0, 0.0, 80.0]))
+        messages.append(session.feed(frame))
+    assert messages[199].state is StepState.HOLDING
+    rejected = [m for m in messages[200:212] if "rejected" in m.message]
+    assert rejected and "IMU 8 (little2) moved" in rejected[0].message
+    assert rejected[0].state is StepState.WAITING
+    assert "rest" not in session.capture.holds
+
+
+def test_missing_imu_is_refused(scene):
+    capture = _capture(scene.frames)
+    capture.holds["x_rotation"][9] = np.nan
+    with pytest.raises(CalibrationRefused, match=r"IMU 9 \(little3\) gave no data during the x_rotation hold"):
+        calibrate(capture, scene.model, solve_shape=False)
+
+
+def test_imu_on_the_wrong_link_is_refused(scene):
+    capture = _capture(scene.frames)
+    # Ports of IMU 2 (index2) and IMU 11 (ring2) swapped in the config.
+    for store in (capture.holds, capture.pinches):
+        for q in store.values():
+            q[[2, 11]] = q[[11, 2]]
+    capture.functional[:, [2, 11]] = capture.functional[:, [11, 2]]
+    with pytest.raises(CalibrationRefused, match=r"(joint|IMU) (2|3|11|12) .*(wrong link|hinge)"):
+        calibrate(capture, scene.model, solve_shape=False)
+
+
+def test_swapped_hands_are_refused(scene):
+    capture = _capture(scene.frames)
+    other = HandSide.LEFT if scene.model.hand is HandSide.RIGHT else HandSide.RIGHT
+    capture.hand = other.value
+    with pytest.raises(CalibrationRefused, match=f"is this the {scene.model.hand.value} glove"):
+        calibrate(capture, load_hand_model(other), solve_shape=False)
+
+
+def test_pose_not_held_is_refused(scene):
+    capture = _capture(scene.frames)
+    # The fingers were not straight in the x-rotation hold: index bent by 30°.
+    from fsglove_sdk.rotations import axis_angle_to_quat, quat_multiply
+
+    bend = axis_angle_to_quat(np.array([0.0, 0.0, np.deg2rad(30)]))
+    for k in (2, 3):
+        capture.holds["x_rotation"][k] = quat_multiply(capture.holds["x_rotation"][k], bend)
+    with pytest.raises(CalibrationRefused, match=r"IMU [23] \(index[23]\) disagrees .* x_rotation hold"):
+        calibrate(capture, scene.model, solve_shape=False)
