@@ -160,3 +160,37 @@ class RigidBodyPose:
     world_p_body: np.ndarray
     world_q_body: np.ndarray
     valid: bool = True
+
+
+@dataclass(slots=True)
+class TrackerHealth:
+    """Running health of one tracker connection.
+
+    Attributes:
+        tracker: Tracker name and address, e.g. ``"natnet://127.0.0.1:1510"``.
+        connected: Whether the tracker is receiving.
+        rate_hz: Pose-frame rate over the recent window, Hz.
+        frames: Tracker frames received.
+        poses: Rigid-body poses delivered.
+        invalid: Poses delivered with ``valid=False`` (body lost).
+        dropouts: Tracker frames missing from the frame-number sequence.
+        duplicates: Frames skipped because the tracker repeated a frame number.
+        bad_packets: Packets that failed validation (counted and skipped).
+        latency_ms: Mean host receive time minus tracker time over the recent window, ms
+            (meaningful only when the two clocks share an epoch; 0 when unknown).
+        last_seen_ns: Host time of the last pose, ns (0 = never).
+        last_error: Last validation or I/O error, "" if none.
+    """
+
+    tracker: str
+    connected: bool = False
+    rate_hz: float = 0.0
+    frames: int = 0
+    poses: int = 0
+    invalid: int = 0
+    dropouts: int = 0
+    duplicates: int = 0
+    bad_packets: int = 0
+    latency_ms: float = 0.0
+    last_seen_ns: int = 0
+    last_error: str = ""

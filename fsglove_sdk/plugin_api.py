@@ -22,7 +22,7 @@ import abc
 from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
-from fsglove_sdk.datamodel import GloveFrame, ImuHealth, RigidBodyPose
+from fsglove_sdk.datamodel import GloveFrame, ImuHealth, RigidBodyPose, TrackerHealth
 
 API_VERSION = "1.0"
 
@@ -78,6 +78,15 @@ class Source(Plugin):
 
 class Tracker(Plugin):
     """A dorsal tracker yielding timestamped rigid-body poses."""
+
+    @classmethod
+    def from_spec(cls, spec: str) -> "Tracker":
+        """Build the tracker from the text after ``<name>:`` in a ``--tracker`` string."""
+        raise NotImplementedError(f"{cls.__name__} cannot be opened from a --tracker string")
+
+    @abc.abstractmethod
+    def health(self) -> TrackerHealth:
+        """Rate, dropouts, latency and errors of the connection."""
 
     @abc.abstractmethod
     def rigid_bodies(self) -> list[str]:

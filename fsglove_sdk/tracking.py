@@ -17,47 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsglove_sdk.datamodel import GloveFrame, RigidBodyPose
+from fsglove_sdk.datamodel import GloveFrame, RigidBodyPose, TrackerHealth
 from fsglove_sdk.plugin_api import GROUP_TRACKERS, Tracker
 from fsglove_sdk.registry import PluginError, load
 from fsglove_sdk.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_slerp
 
 CLOCKS = ("host", "tracker")
 """Which pose timestamp alignment uses: ``host_time_ns`` or ``tracker_time_ns``."""
-
-
-@dataclass(slots=True)
-class TrackerHealth:
-    """Running health of one tracker connection.
-
-    Attributes:
-        tracker: Tracker name and address, e.g. ``"natnet://127.0.0.1:1510"``.
-        connected: Whether the tracker is receiving.
-        rate_hz: Pose-frame rate over the recent window, Hz.
-        frames: Tracker frames received.
-        poses: Rigid-body poses delivered.
-        invalid: Poses delivered with ``valid=False`` (body lost).
-        dropouts: Tracker frames missing from the frame-number sequence.
-        duplicates: Frames skipped because the tracker repeated a frame number.
-        bad_packets: Packets that failed validation (counted and skipped).
-        latency_ms: Mean host receive time minus tracker time over the recent window, ms
-            (meaningful only when the two clocks share an epoch; 0 when unknown).
-        last_seen_ns: Host time of the last pose, ns (0 = never).
-        last_error: Last validation or I/O error, "" if none.
-    """
-
-    tracker: str
-    connected: bool = False
-    rate_hz: float = 0.0
-    frames: int = 0
-    poses: int = 0
-    invalid: int = 0
-    dropouts: int = 0
-    duplicates: int = 0
-    bad_packets: int = 0
-    latency_ms: float = 0.0
-    last_seen_ns: int = 0
-    last_error: str = ""
 
 
 class HealthCounter:
@@ -138,10 +104,10 @@ def open_tracker(spec: str) -> Tracker:
     """
     name, rest = parse_tracker_spec(spec)
     cls = load(GROUP_TRACKERS, name)
-    from_spec = getattr(cls, "from_spec", None)
-    if from_spec is None:
-        raise PluginError(f"tracker {name!r} cannot be opened from a --tracker string")
-    return from_spec(rest)
+    try:
+        return cls.from_spec(rest)
+    except NotImplementedError as exc:
+        raise PluginError(f"tracker {name!r}: {exc}") from None
 
 
 def interpolate_poses(
