@@ -85,10 +85,6 @@ def test_mesh_is_closed_manifold_outward(right):
     assert np.all(np.linalg.norm(_face_normals(right.v_template, right.faces), axis=1) > 0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known defect: the level set leaves coincident vertices at two interdigital web crotches",
-)
 def test_rest_mesh_has_no_self_intersection(right):
     assert self_intersections(right.v_template, right.faces) == 0
 
@@ -152,7 +148,6 @@ def test_mean_shape_proportions(right):
     assert HAND_BREADTH_RANGE_MM[0] <= breadth <= HAND_BREADTH_RANGE_MM[1]
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: ±2σ of β1 folds a few web-crotch faces (same crotches)")
 @pytest.mark.parametrize("sign", [-2.0, 2.0])
 def test_two_sigma_shapes_stay_plausible(right, sign):
     n0 = _face_normals(right.v_template, right.faces)
@@ -190,7 +185,7 @@ def test_shape_space_reproduces_population_and_joints_follow_shape(right):
     assert np.all((std[:5] > 0.8) & (std[:5] < 1.2)), std
     assert np.abs(np.mean(betas, axis=0)).max() < 0.3
     assert np.mean(vert_err) < 1.5e-3
-    assert np.mean(joint_err) < 3.5e-3 and np.max(joint_err) < 7e-3, (np.mean(joint_err), np.max(joint_err))
+    assert np.mean(joint_err) < 3e-3 and np.max(joint_err) < 6.5e-3, (np.mean(joint_err), np.max(joint_err))
 
 
 def test_left_is_mirror_with_outward_winding(right):

@@ -5,14 +5,15 @@ The model is built from anthropometry only:
 1. a rest skeleton (16 MANO joints plus 5 fingertip ends) from the DESIGN §7
    bone lengths, model frame of DESIGN §3 (fingers −x, back +y, thumb +z), m;
 2. a closed surface: a smooth signed-distance union of tapered finger capsules,
-   a rounded palm slab, a thenar bulge and a forearm stub cut flat at the wrist,
-   extracted as one manifold mesh by ``manifold3d``'s level set;
+   interdigital webs up to each crotch, a rounded palm slab, a thenar bulge and
+   a forearm stub cut flat at the wrist, extracted as one manifold mesh by
+   ``manifold3d``'s level set;
 3. LBS weights from each vertex's position along its finger chain, with smooth
    blends across each joint (≤ 4 influences);
 4. a non-negative joint regressor whose rows sum to 1, fitted on vertex rings;
 5. a 10-D shape space: PCA of a sampled anthropometric population, each
    sample being the template deformed by per-bone affine maps blended with the
-   LBS weights (same topology), scaled so β ~ N(0, I).
+   LBS weights (same topology) and smoothed over the mesh, scaled so β ~ N(0, I).
 
 ``python -m fsglove_sdk.hand.open_model [--out PATH]`` regenerates the shipped
 ``fsglove_sdk/data/open_hand_right.npz``. Generation needs ``manifold3d`` and
@@ -68,11 +69,11 @@ _PULP_MM = 4.0
 # female means of DESIGN §7.
 _CARPAL_MM = {"index": 16.0, "middle": 21.0, "ring": 19.0, "little": 19.0}
 # Lateral (z) MCP offsets from the wrist, mm: sets the breadth across MCPs 2-5.
-_MCP_Z_MM = {"index": 25.0, "middle": 6.5, "ring": -11.0, "little": -27.0}
+_MCP_Z_MM = {"index": 26.0, "middle": 6.5, "ring": -12.0, "little": -28.5}
 # Dorsal (y) MCP offsets, mm: the transverse metacarpal arch.
 _MCP_Y_MM = {"index": 0.0, "middle": 1.5, "ring": 0.5, "little": -2.0}
 # Rest splay of each finger in the palm plane, degrees toward +z (thumb side).
-_SPLAY_DEG = {"index": 8.0, "middle": 1.5, "ring": -7.0, "little": -17.0}
+_SPLAY_DEG = {"index": 11.0, "middle": 1.5, "ring": -10.0, "little": -21.0}
 # Finger radii, mm, at MCP, PIP, DIP and the fingertip sphere.
 _RADII_MM = {
     "thumb": (12.5, 10.2, 9.2, 8.4),
@@ -226,6 +227,46 @@ def _finger_sdf(p: np.ndarray, skel: Skeleton, i: int) -> np.ndarray:
     return np.minimum(d, _segment_sdf(p, pts[3], tip_center, r[2], r[3], ys))
 
 
+def _rounded_slab_sdf(p: np.ndarray, poly: np.ndarray, y_mid: float, half: float, rnd: float) -> np.ndarray:
+    """Slab over a convex CCW ``(x, z)`` polygon, ``half`` thick about ``y_mid``, rounded by ``rnd``, m."""
+    d2 = _polygon_sdf_2d(p[:, [0, 2]], poly)
+    dy = np.abs(p[:, 1] - y_mid) - half
+    return np.hypot(np.maximum(d2, 0.0), np.maximum(dy, 0.0)) + np.minimum(np.maximum(d2, dy), 0.0) - rnd
+
+
+def _ccw(poly: np.ndarray) -> np.ndarray:
+    e0, e1 = poly[1] - poly[0], poly[2] - poly[1]
+    return poly[::-1] if e0[0] * e1[1] - e0[1] * e1[0] < 0 else poly
+
+
+# Interdigital webs: crotch distance beyond the MCPs along the finger, mm, and
+# the web's rounding radius (its half thickness), mm.
+_WEB_CROTCH_MM = {("index", "middle"): 22.0, ("middle", "ring"): 20.0, ("ring", "little"): 17.0}
+_WEB_ROUND_MM = 5.0
+
+
+def _web_sdf(p: np.ndarray, skel: Skeleton) -> np.ndarray:
+    """Webs filling the wedge between adjacent fingers 2-5 up to the crotch.
+
+    Above the crotch the finger gap is wide enough for the level set to resolve;
+    below it, the nearly parallel finger sides would leave a slit thinner than
+    the extraction grid.
+    """
+    rnd = _WEB_ROUND_MM * 1e-3
+    d = np.full(len(p), np.inf)
+    for (fa, fb), crotch in _WEB_CROTCH_MM.items():
+        ends = []
+        for f in (fa, fb):
+            pts = _chain_points(skel, FINGERS.index(f))
+            u = _unit(pts[2] - pts[1])
+            ends.append((pts[1], pts[1] + (crotch * 1e-3 - rnd) * u))
+        (a0, a1), (b0, b1) = ends
+        poly = _ccw(np.array([a0, a1, b1, b0])[:, [0, 2]])
+        y_mid = float(np.mean([a0[1], a1[1], b0[1], b1[1]]))
+        d = np.minimum(d, _rounded_slab_sdf(p, poly, y_mid, 0.0, rnd))
+    return d
+
+
 def _palm_sdf(p: np.ndarray, skel: Skeleton) -> np.ndarray:
     """Rounded palm slab between the wrist and the MCP row, with a forearm stub."""
     w = skel.joints[0]
@@ -241,13 +282,8 @@ def _palm_sdf(p: np.ndarray, skel: Skeleton) -> np.ndarray:
             [mcp[3, 0] + 0.004, mcp[3, 2] - 0.002],
         ]
     )
-    e0, e1 = poly[1] - poly[0], poly[2] - poly[1]
-    if e0[0] * e1[1] - e0[1] * e1[0] < 0:
-        poly = poly[::-1]
-    d2 = _polygon_sdf_2d(p[:, [0, 2]], poly)
-    y_mid = w[1] - 0.002
-    dy = np.abs(p[:, 1] - y_mid) - 0.0045
-    palm = np.hypot(np.maximum(d2, 0.0), np.maximum(dy, 0.0)) + np.minimum(np.maximum(d2, dy), 0.0) - rnd
+    poly = _ccw(poly)
+    palm = _rounded_slab_sdf(p, poly, w[1] - 0.002, 0.0045, rnd)
     # Forearm stub: elliptic cylinder along x, cut flat at the wrist cap.
     q = p - w
     arm = np.hypot(q[:, 1] / 0.0185, q[:, 2] / 0.029) * 0.0185 - 0.0185
@@ -264,6 +300,9 @@ def _thenar_sdf(p: np.ndarray, skel: Skeleton) -> np.ndarray:
     return (np.linalg.norm(q, axis=1) - 1.0) * axes.min()
 
 
+_WEB_BLEND = 0.003
+"""Fillet radius where a web meets the finger sides, m."""
+
 CAP_OFFSET = 0.024
 """The forearm stub is cut flat this far proximal (+x) of the wrist joint, m."""
 
@@ -274,6 +313,7 @@ def hand_sdf(p: np.ndarray, skel: Skeleton) -> np.ndarray:
     fingers = _finger_sdf(p, skel, 1)
     for i in (2, 3, 4):
         fingers = np.minimum(fingers, _finger_sdf(p, skel, i))
+    fingers = _smin(fingers, _web_sdf(p, skel), _WEB_BLEND)
     d = _smin(palm, fingers, 0.006)
     d = _smin(d, _finger_sdf(p, skel, 0), 0.011)
     return np.maximum(d, p[:, 0] - (skel.joints[0, 0] + CAP_OFFSET))
@@ -492,7 +532,7 @@ def _bone_affines(rest: Skeleton, new: Skeleton, a: Anthropometry) -> np.ndarray
     T = np.zeros((NUM_JOINTS, 3, 4))
     w0, w1 = rest.joints[0], new.joints[0]
     reach = np.mean([(new.joints[j, 0] - w1[0]) / (rest.joints[j, 0] - w0[0]) for j in (1, 4, 7, 10)])
-    A0 = np.diag([reach, a.thickness, a.breadth])
+    A0 = _fit_palm_map(rest.joints[_PALM_JOINTS] - w0, new.joints[_PALM_JOINTS] - w1, np.diag([reach, a.thickness, a.breadth]))
     T[0, :, :3] = A0
     T[0, :, 3] = w1 - A0 @ w0
     for i, finger in enumerate(FINGERS):
@@ -506,6 +546,23 @@ def _bone_affines(rest: Skeleton, new: Skeleton, a: Anthropometry) -> np.ndarray
             T[j, :, :3] = A
             T[j, :, 3] = pn[k + 1] - A @ pr[k + 1]
     return T
+
+
+_PALM_JOINTS = [1, 4, 7, 10, 13]
+"""Chain bases the wrist link's map should carry to the new hand (MCPs 2-5, thumb CMC)."""
+_PALM_FIT_PRIOR = 2e-4
+"""Pull of the wrist link's map toward the per-axis scaling, m² (the bases barely constrain y)."""
+
+
+def _fit_palm_map(rest_rel: np.ndarray, new_rel: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` linear map about the wrist taking ``rest_rel (K, 3)`` near ``new_rel``, ridge-pulled to ``prior``.
+
+    Matching the chain bases keeps the palm and the finger links in agreement at
+    each MCP, so the skin ring there (blended across both) lands on the new joint.
+    """
+    lhs = rest_rel.T @ rest_rel + _PALM_FIT_PRIOR * np.eye(3)
+    rhs = new_rel.T @ rest_rel + _PALM_FIT_PRIOR * prior
+    return np.linalg.solve(lhs, rhs.T).T
 
 
 def _align(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -524,10 +581,47 @@ def deform_template(verts: np.ndarray, weights: np.ndarray, rest: Skeleton, a: A
     return np.einsum("vab,vb->va", blended[:, :, :3], verts) + blended[:, :, 3], new
 
 
-def shape_space(verts: np.ndarray, weights: np.ndarray, rest: Skeleton, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(V, 3, 10)`` shapedirs (m per unit β, β ~ N(0, I)) and the explained-variance ratios ``(10,)``."""
+_SMOOTH_ITERATIONS = 10
+_SMOOTH_STEP = 0.5
+
+
+def smooth_displacements(disp: np.ndarray, faces: np.ndarray, iterations: int = _SMOOTH_ITERATIONS) -> np.ndarray:
+    """Umbrella-operator smoothing of per-vertex displacement fields ``(V, ...)`` over the mesh graph.
+
+    The LBS-blended bone maps change quickly where two finger chains meet (the
+    web crotches); smoothing the displacement (not the positions) spreads that
+    change over a few rings so no face folds, while the near-affine field
+    elsewhere is left almost unchanged.
+    """
+    from scipy.sparse import coo_matrix
+
+    n = len(disp)
+    i = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+    j = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    adj = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
+    adj.data[:] = 1.0  # each edge appears in two faces
+    mean = adj.multiply(1.0 / np.asarray(adj.sum(1))).tocsr()
+    flat = disp.reshape(n, -1)
+    for _ in range(iterations):
+        flat = (1.0 - _SMOOTH_STEP) * flat + _SMOOTH_STEP * (mean @ flat)
+    return flat.reshape(disp.shape)
+
+
+def shape_space(
+    verts: np.ndarray, faces: np.ndarray, weights: np.ndarray, rest: Skeleton, n: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, 3, 10)`` shapedirs (m per unit β, β ~ N(0, I)) and the explained-variance ratios ``(10,)``.
+
+    Each population sample's displacement is smoothed over the mesh before the PCA.
+    """
     pop = sample_population(n, seed)
-    D = np.stack([deform_template(verts, weights, rest, a)[0].ravel() - verts.ravel() for a in pop])
+    # A sample's displacement is linear in its bone maps through the blend
+    # features w_vj·[v, 1]; smoothing those once smooths every sample's displacement
+    # (the constant −v term cancels in the centring below).
+    features = weights[:, :, None] * np.concatenate([verts, np.ones((len(verts), 1))], axis=1)[:, None, :]
+    features = smooth_displacements(features, faces).reshape(len(verts), -1)
+    T = np.stack([_bone_affines(rest, build_skeleton(a), a) for a in pop])  # (n, 16, 3, 4)
+    D = (T.transpose(0, 2, 1, 3).reshape(n * 3, -1) @ features.T).reshape(n, 3, len(verts)).transpose(0, 2, 1).reshape(n, -1)
     D -= D.mean(0)
     gram = D @ D.T
     evals, evecs = np.linalg.eigh(gram)
@@ -604,7 +698,7 @@ def build_open_model(seed: int = 0) -> HandModelData:
     verts, faces = _extract_surface(skel, EDGE_LENGTH)
     weights = skinning_weights(verts, skel)
     regressor = joint_regressor(verts, weights, skel)
-    shapedirs, _ = shape_space(verts, weights, skel, POPULATION_SIZE, seed)
+    shapedirs, _ = shape_space(verts, faces, weights, skel, POPULATION_SIZE, seed)
     return HandModelData(
         hand=HandSide.RIGHT,
         v_template=verts,
