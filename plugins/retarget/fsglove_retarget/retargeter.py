@@ -3,7 +3,8 @@
 Per frame: the calibrated hand's keypoints go into the wrist frame; each robot
 finger gets a target at its base plus the driving human finger's base→tip
 vector, turned into the robot palm frame and scaled by the robot/user finger
-length (from the user's own rest skeleton, not one global constant). When the
+length (from the user's own rest skeleton, not one global constant); long
+fingers are anchored so the user's flat hand lands on the robot's zero pose. When the
 human thumb pulp comes within ``pinch_release_m`` of a finger pulp, the robot
 thumb target is blended onto that finger's target and a ``RelativeFrameTask``
 pulls the two robot tips together (fully at ``pinch_full_m``), so a touching
@@ -56,6 +57,7 @@ class RetargetOptions:
         posture_cost: Pull toward the neutral posture, per rad.
         damping: Levenberg–Marquardt damping of the QP.
         limit_gain: ``ConfigurationLimit`` gain in (0, 1].
+        max_step_rad: Largest change of any joint per IK iteration, rad.
         pinch_full_m: Thumb–finger pulp distance at or under which the robot tips are driven together, m.
         pinch_release_m: Distance at or over which the pinch blend is off, m.
         smoothing: Exponential filter on the output, 0 (off) to < 1 (weight of the previous output).
@@ -70,8 +72,9 @@ class RetargetOptions:
     posture_cost: float = 2e-3
     damping: float = 1e-5
     limit_gain: float = 0.95
-    pinch_full_m: float = 0.012
-    pinch_release_m: float = 0.030
+    max_step_rad: float = 0.12
+    pinch_full_m: float = 0.015
+    pinch_release_m: float = 0.035
     smoothing: float = 0.0
     max_reach: float = 1.2
     solver: str = "daqp"
@@ -145,6 +148,7 @@ class _Mapping:
     skeleton: HumanSkeleton
     palm_R_human: np.ndarray
     scale: dict[str, float]
+    base: dict[str, np.ndarray]
 
 
 @dataclass
@@ -193,13 +197,16 @@ class MinkRetargeter(Retargeter):
         self._long = sorted((f for f in self.config.fingers if f.human != "thumb"), key=lambda f: FINGERS.index(f.human))
         if len(self._long) < 2:
             raise RobotConfigError(f"{self.config.name}: need at least two non-thumb fingers to align the palm")
+        self._robot_frame = canonical_palm_frame(np.array([self._geo.base[f.name] for f in self._long]), np.array([self._geo.tip[f.name] for f in self._long]))
         self._mappings: dict[tuple[str, bytes], _Mapping] = {}
         m = self.hand.model
         self._conf = mink.Configuration(m)
         self._tasks = {f.name: mink.FrameTask(TIP_SITE.format(f.name), "site", position_cost=self.options.position_cost, orientation_cost=0.0)
                        for f in self.config.fingers}  # fmt: skip
         self._posture = mink.PostureTask(m, cost=self.options.posture_cost)
-        self._limits = [mink.ConfigurationLimit(m, gain=self.options.limit_gain)]
+        # The step bound keeps conflicting tasks (a pinch letting go) from swinging a joint across its range in one frame.
+        step = {n: self.options.max_step_rad for n in self.hand.joint_names}
+        self._limits = [mink.ConfigurationLimit(m, gain=self.options.limit_gain), mink.VelocityLimit(m, step)]
         self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else None
         self._task_list = list(self._tasks.values()) + [self._posture]
         self._pinch_tasks = {}
@@ -240,9 +247,22 @@ class MinkRetargeter(Retargeter):
         kp = skel.rest_keypoints
         humans = [f.human for f in self._long]
         human_frame = canonical_palm_frame(kp[[FINGER_KEYPOINTS[h][0] for h in humans]], kp[[FINGER_KEYPOINTS[h][3] for h in humans]])
-        robot_frame = canonical_palm_frame(np.array([self._geo.base[f.name] for f in self._long]), np.array([self._geo.tip[f.name] for f in self._long]))
-        scale = {f.name: f.scale_factor * self._geo.length[f.name] / skel.finger_length[f.human] for f in self.config.fingers}
-        mapping = _Mapping(skel, robot_frame @ human_frame.T, scale)
+        robot_frame = self._robot_frame
+        palm_R_human = robot_frame @ human_frame.T
+        scale, base = {}, {}
+        for f in self.config.fingers:
+            b, *_, t = FINGER_KEYPOINTS[f.human]
+            human_rest = kp[t] - kp[b]
+            robot_rest = self._geo.tip[f.name] - self._geo.base[f.name]
+            if f.human == "thumb":
+                # Human and robot thumbs rest in different directions: map the vector unanchored.
+                scale[f.name] = f.scale_factor * self._geo.length[f.name] / skel.finger_length[f.human]
+                base[f.name] = self._geo.base[f.name]
+            else:
+                # Long fingers are straight at rest on both hands: the flat hand maps onto the robot's zero pose.
+                scale[f.name] = f.scale_factor * float(np.linalg.norm(robot_rest) / np.linalg.norm(human_rest))
+                base[f.name] = self._geo.tip[f.name] - scale[f.name] * (palm_R_human @ human_rest)
+        mapping = _Mapping(skel, palm_R_human, scale, base)
         if len(self._mappings) > 8:
             self._mappings.clear()
         self._mappings[key] = mapping
@@ -265,7 +285,7 @@ class MinkRetargeter(Retargeter):
         if mapping.skeleton.mirrored:
             wrist_kp = wrist_kp * MIRROR_X
         pairs = [(f.name, f.human) for f in self.config.fingers]
-        targets = scaled_targets(wrist_kp, pairs, mapping.skeleton, mapping.palm_R_human, self._geo.base, mapping.scale)
+        targets = scaled_targets(wrist_kp, pairs, mapping.skeleton, mapping.palm_R_human, mapping.base, mapping.scale)
         for f in self.config.fingers:
             reach = self.options.max_reach * self._geo.length[f.name]
             d = targets[f.name] - self._geo.base[f.name]
@@ -339,6 +359,16 @@ class MinkRetargeter(Retargeter):
             errors[name] = float(np.linalg.norm(data.site_xpos[sid] - world_p))
         diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held")
         return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self.hand.hardware_vector(q), targets, diag)
+
+    def canonical_targets(self, result: RetargetResult) -> dict[str, np.ndarray]:
+        """``result``'s tip targets in the robot's canonical palm frame (forward, across, normal), m.
+
+        Long fingers relative to their zero-pose tip, the thumb relative to its base: the parts of a
+        target that come from the human hand (the robot's own layout taken out).
+        """
+        geo = self._geo
+        anchor = {f.name: geo.base[f.name] if f.human == "thumb" else geo.tip[f.name] for f in self.config.fingers}
+        return {f: (t - anchor[f]) @ self._robot_frame for f, t in result.targets.items()}
 
     def stream(self, frames: Iterable[Any]) -> Iterator[RetargetResult]:
         """Iterator API: one result per hand frame."""
