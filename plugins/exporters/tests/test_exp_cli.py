@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 from bvh import Bvh
-from conftest import assert_glove_frames_equal
+from exp_helpers import assert_glove_frames_equal
 
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.cli.main import main

@@ -4,7 +4,7 @@ import json
 import jsonschema
 import numpy as np
 import pytest
-from conftest import assert_glove_frames_equal
+from exp_helpers import assert_glove_frames_equal
 from mcap.reader import NonSeekingReader, make_reader
 
 from fsglove_sdk.datamodel import HandSide, RigidBodyPose
