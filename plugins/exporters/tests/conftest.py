@@ -7,6 +7,7 @@ from fsglove_sdk.hand_stream import HandTracker
 
 from fsglove_exporters.simdata import simulate_glove_frames
 
+
 def hand_frames(recording, with_vertices=False):
     tracker = HandTracker(recording.profile, load_hand_model(recording.profile.hand), with_vertices=with_vertices)
     return [tracker.process(f) for f in recording.frames]
