@@ -291,7 +291,9 @@ class ImuSynchronizer:
                 loose[k] = None
             if last is None:
                 continue
-            a = t - last.host_time_ns
+            # A held sample delivered late can carry a receive time after this frame's time;
+            # it is then the newest value there is, so its age is 0, never negative.
+            a = max(t - last.host_time_ns, 0)
             age[k] = a
             samples[k] = ImuSample(
                 imu=last.imu,

@@ -293,3 +293,21 @@ def test_clock_offset_estimate_is_host_minus_device_floor():
 def test_bad_arguments_are_named(kw, word):
     with pytest.raises(ValueError, match=word):
         make_sync(**kw)
+
+
+def test_stale_age_is_never_negative_for_a_late_delivered_sample():
+    from fsglove_sdk.datamodel import ImuSample
+    from fsglove_sdk.sync import ImuSynchronizer
+
+    period = 10_000_000
+    sync = ImuSynchronizer(100, 4_000_000, 200_000_000, "right", "g")
+    frames = []
+    for tick in range(30):
+        for k in range(16):
+            if k == 5 and tick == 20:
+                continue  # lost
+            host = tick * period + (25_000_000 if (k == 5 and tick == 19) else 0)  # tick 19 of IMU 5 arrives 25 ms late
+            frames += sync.push(ImuSample(k, tick * period, host, tick, np.array([1.0, 0, 0, 0])))
+    assert frames
+    assert all((f.age_ns[f.fresh] == 0).all() and (f.age_ns[~f.fresh] >= -1).all() for f in frames)
+    assert any(not f.fresh[5] for f in frames)
