@@ -160,6 +160,7 @@ def test_two_sigma_shapes_stay_plausible(right, sign):
         assert 135 <= length <= 225, (k, length)
         assert 60 <= breadth <= 105, (k, breadth)
         assert _signed_volume(v, right.faces) > 1e-4
+        assert self_intersections(v, right.faces) == 0, f"β{k}={sign}: self-intersection"
 
 
 def test_first_component_is_overall_size(right):
