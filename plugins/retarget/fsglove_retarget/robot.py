@@ -189,7 +189,7 @@ def build_spec(config: RobotHandConfig) -> tuple[mujoco.MjSpec, yourdfpy.URDF]:
         if j.mimic is not None:
             mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
             off = 0.0 if j.mimic.offset is None else float(j.mimic.offset)
-            spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=j.name, name2=j.mimic.joint, data=[off, mult, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+            spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name1=j.name, name2=j.mimic.joint, data=[off, mult] + [0.0] * 10)
     return spec, urdf
 
 
