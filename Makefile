@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) --upgrade pip
 	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e '.[pc,dev]' -e plugins/trackers -e plugins/exporters -e plugins/retarget
+	$(PIP_INSTALL) -e '.[pc,dev]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget
 	touch $(STAMP)
 
 install: $(STAMP)

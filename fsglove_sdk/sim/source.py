@@ -7,7 +7,7 @@ import time
 from collections.abc import Iterator
 
 from fsglove_sdk.datamodel import GloveFrame, HandSide, ImuHealth
-from fsglove_sdk.driver.config import SyncConfig
+from fsglove_sdk.driver.config import GloveConfig, SyncConfig
 from fsglove_sdk.driver.source import SerialGloveSource
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.sim.glove import SimulatedGlove
@@ -114,6 +114,11 @@ class SimulatedGloveSource(Source):
                 down = [h.port for h in self.serial.health() if not h.connected]
                 raise TimeoutError(f"sim source: the serial driver did not open {down} within {timeout_s:g} s")
             time.sleep(0.01)
+
+    @property
+    def config(self) -> GloveConfig:
+        """The glove config the serial driver reads the simulated ports with."""
+        return self.serial.config
 
     @property
     def ground_truth(self) -> GroundTruth:
