@@ -44,7 +44,8 @@ def test_synthetic_pickle_has_mano_structure_and_leaves_no_stand_in_modules(synt
     assert {"chumpy.ch Ch", "chumpy.reordering Select", "scipy.sparse.csc csc_matrix"} <= names
     assert "numpy.core.multiarray _reconstruct" in names
     assert not [m for m in sys.modules if m.startswith("chumpy")]
-    assert "scipy.sparse.csc" not in sys.modules
+    # scipy itself may have been imported by other tests; only the builder's stand-in (no file) must be gone.
+    assert getattr(sys.modules.get("scipy.sparse.csc"), "__file__", "real or absent") is not None
     # Not loadable by a plain unpickler without chumpy: the loader is what makes it work.
     with pytest.raises(ModuleNotFoundError, match="chumpy"):
         pickle.loads(synthetic.path.read_bytes(), encoding="latin1")
