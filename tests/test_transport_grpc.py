@@ -79,7 +79,7 @@ def test_info_health_start_stop_and_setup(server):
     assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     with pytest.raises(grpc.RpcError) as err:
         client.imu_setup(imus=[3], rate_hz=200)
-    assert err.value.code() == grpc.StatusCode.UNIMPLEMENTED and "fsglove imu setup" in err.value.details()
+    assert err.value.code() == grpc.StatusCode.FAILED_PRECONDITION and "serial glove" in err.value.details()
     client.channel.close()
 
 

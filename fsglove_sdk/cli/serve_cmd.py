@@ -1,6 +1,8 @@
 """``fsglove serve``: the glove's serial ports (or any source) → the fsglove.v1 gRPC server.
 
-Runs on the glove's SBC; nothing on this path imports torch or scipy. Prints one
+Runs on the glove's SBC; nothing on this path imports torch or scipy. With ``--config``
+the server can also set up the IMUs (``ImuSetup``): it releases the ports, sends the AT
+sequence and reopens them at the new settings. Prints one
 ``serving <glove> on <host:port>`` line once it listens, and exits 0 on SIGTERM or
 SIGINT after ending every client stream.
 """
@@ -41,6 +43,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     source = _open_source(args)
+    factory = None
+    if args.config:
+        from fsglove_sdk.driver.source import SerialGloveSource
+
+        # ImuSetup rebuilds the serial source from the config with the new settings.
+        factory = SerialGloveSource
     try:
         server = GloveServer(
             source,
@@ -51,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
             queue_frames=args.queue,
             max_batch=32,
             max_clients=args.max_clients,
+            source_factory=factory,
         )
         server.start()
     except (ValueError, OSError, RuntimeError) as exc:

@@ -6,11 +6,17 @@ client reads too slowly its oldest frames are dropped and counted, and the
 count travels to that client in every batch; the pump and the other clients
 never wait for it.
 
+A server given a ``source_factory`` can rebuild its source from a new config:
+``ImuSetup`` closes the source (releasing the serial ports), sends the AT setup
+and swaps in the rebuilt source while the streams stay open. Frame numbers carry
+on across the swap, skipping the frames the pause cost, so clients see a gap.
+
 Imports stay on the SBC budget: standard library, numpy, grpcio, protobuf.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hmac
 import logging
 import os
@@ -21,6 +27,7 @@ from collections import deque
 from collections.abc import Callable
 from concurrent import futures
 from dataclasses import dataclass, field
+from typing import Any
 
 import grpc
 
@@ -87,6 +94,10 @@ class ServerInfo:
         )
 
 
+SourceFactory = Callable[[Any], Source]
+"""Builds a started source from a glove config (e.g. ``SerialGloveSource``)."""
+
+
 class _Subscription:
     """One client's bounded frame queue. Drops oldest when full; counts the drops."""
 
@@ -141,6 +152,9 @@ class GloveServer:
         max_batch: Most frames per batch.
         max_clients: Concurrent streaming clients accepted; more are refused with RESOURCE_EXHAUSTED.
         clock: The server clock, ns; must be the clock the source stamps host times with.
+        source_factory: Rebuilds the source from a new ``GloveConfig``; enables ``ImuSetup``
+            for a source that exposes its ``config`` (serial gloves).
+        setup_pause_s: Pause after each AT command during ``ImuSetup``, s.
     """
 
     def __init__(
@@ -156,6 +170,8 @@ class GloveServer:
         max_batch: int = DEFAULT_MAX_BATCH,
         max_clients: int = 32,
         clock: Callable[[], int] = time.monotonic_ns,
+        source_factory: SourceFactory | None = None,
+        setup_pause_s: float = 0.1,
     ) -> None:
         if (tls_cert is None) != (tls_key is None):
             raise ValueError("TLS needs both a certificate and a key (got only one)")
@@ -179,6 +195,12 @@ class GloveServer:
         self._state = _State()
         self._lock = threading.Lock()
         self._stopping = threading.Event()
+        self._source_factory = source_factory
+        self._setup_pause_s = setup_pause_s
+        self._setup_lock = threading.Lock()
+        self._swap = threading.Condition()
+        self._reconfiguring = False
+        self._last_frame: tuple[int, int, float] | None = None
         self._pump: threading.Thread | None = None
         self._server: grpc.Server | None = None
         self.port = 0
@@ -225,6 +247,8 @@ class GloveServer:
         if self._stopping.is_set():
             return
         self._stopping.set()
+        with self._swap:
+            self._swap.notify_all()
         with self._lock:
             subs = list(self._state.subscribers)
         for sub in subs:
@@ -246,23 +270,54 @@ class GloveServer:
         self.stop()
 
     def _run_pump(self) -> None:
-        state = self._state
         try:
-            for frame in self.source.frames():
-                if self._stopping.is_set():
+            while not self._stopping.is_set():
+                source = self.source
+                self._pump_source(source)
+                if not self._await_swap(source):
                     break
+        finally:
+            with self._lock:
+                subs = list(self._state.subscribers)
+            for sub in subs:
+                sub.close()
+
+    def _pump_source(self, source: Source) -> None:
+        state = self._state
+        offset: int | None = None
+        period_ns = 1e9 / self.info.rate_hz if self.info.rate_hz else 0.0
+        try:
+            for frame in source.frames():
+                if self._stopping.is_set():
+                    return
+                if offset is None:
+                    offset = self._seq_offset(frame)
+                if offset:
+                    frame = dataclasses.replace(frame, seq=frame.seq + offset)
+                self._last_frame = (frame.seq, frame.frame_time_ns, period_ns)
                 state.last_glove_id = frame.glove_id
                 state.last_hand = frame.hand
                 if not state.streaming:
                     continue
                 self._publish(frame)
         except Exception as exc:  # a failing source ends the stream; clients see it and reconnect
-            log.error("source %s failed: %s: %s", type(self.source).__name__, type(exc).__name__, exc)
-        finally:
-            with self._lock:
-                subs = list(state.subscribers)
-            for sub in subs:
-                sub.close()
+            log.error("source %s failed: %s: %s", type(source).__name__, type(exc).__name__, exc)
+
+    def _seq_offset(self, first: GloveFrame) -> int:
+        """Renumbering for a rebuilt source's frames: continue after the last frame, skipping the
+        frames the pause cost at the rate the stream had."""
+        if self._last_frame is None:
+            return 0
+        last_seq, last_time, period = self._last_frame
+        skipped = max(0, round((first.frame_time_ns - last_time) / period) - 1) if period else 0
+        return last_seq + 1 + skipped - first.seq
+
+    def _await_swap(self, ended: Source) -> bool:
+        """After ``ended`` stopped yielding: True when a setup swapped in a new source to pump."""
+        with self._swap:
+            while self._reconfiguring and not self._stopping.is_set():
+                self._swap.wait()
+            return not self._stopping.is_set() and self.source is not ended
 
     def _publish(self, frame: GloveFrame) -> None:
         data = frame_to_message(frame).SerializeToString()
@@ -356,12 +411,78 @@ class GloveServer:
                 context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"imus[{i}]: IMU index {k} outside 0..{NUM_IMUS - 1}")
         if request.mode not in ("", "9axis", "6axis"):
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, f"mode must be '9axis' or '6axis', got {request.mode!r}")
-        # The running driver holds the serial ports; AT setup needs them released and the
-        # driver reopened at the new settings, which this server does not do yet.
-        context.abort(
-            grpc.StatusCode.UNIMPLEMENTED,
-            "IMU setup over the network is not available yet: the serial ports are held by the "
-            "running driver; stop fsglove serve and run 'fsglove imu setup' on the glove's computer",
+        config = getattr(self.source, "config", None)
+        if self._source_factory is None or not hasattr(config, "ports"):
+            context.abort(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                f"IMU setup needs a server reading a serial glove (fsglove serve --config glove.toml); "
+                f"this one reads {self.info.source!r}, whose IMUs it cannot configure",
+            )
+        from fsglove_sdk.transport.imu_setup import SetupError, plan_setup
+
+        try:
+            plan = plan_setup(config, list(request.imus), request.rate_hz, request.baud, request.mode)
+        except SetupError as exc:
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
+        if not self._setup_lock.acquire(blocking=False):
+            context.abort(grpc.StatusCode.ABORTED, "another IMU setup is running; retry when it has finished")
+        try:
+            return self._reconfigure(config, plan, context)
+        finally:
+            self._setup_lock.release()
+
+    def _reconfigure(self, config: Any, plan: Any, context: grpc.ServicerContext) -> pb.ImuSetupResponse:
+        from fsglove_sdk.transport.imu_setup import applied_config, send_all
+
+        t0 = self.clock()
+        old = self.source
+        with self._swap:
+            self._reconfiguring = True
+        self._state.setup_state = f"running: {len(plan.targets)} IMUs, {plan.rate_hz} Hz, {plan.mode}"
+        try:
+            old.close()  # releases the ports; the pump waits in _await_swap
+            outcomes = send_all(plan, self._setup_pause_s)
+            new_config = applied_config(config, plan, outcomes)
+            try:
+                new = self._source_factory(new_config)
+            except Exception as exc:
+                self._state.setup_state = f"failed: cannot reopen the glove: {type(exc).__name__}: {exc}"
+                log.error("%s", self._state.setup_state)
+                context.abort(grpc.StatusCode.INTERNAL, self._state.setup_state)
+            with self._swap:
+                if self._stopping.is_set():
+                    new.close()
+                else:
+                    self.source = new
+                    self.info = ServerInfo.from_config(new_config, source=self.info.source)
+        finally:
+            with self._swap:
+                self._reconfiguring = False
+                self._swap.notify_all()
+        failed = [o.target.imu for o in outcomes if not o.ok]
+        self._state.setup_state = f"done: {len(outcomes) - len(failed)}/{len(outcomes)} IMUs ok" + (
+            f", failed {failed}" if failed else ""
+        )
+        return pb.ImuSetupResponse(
+            results=[
+                pb.ImuSetupResult(
+                    imu=o.target.imu,
+                    port=o.target.url,
+                    ok=o.ok,
+                    message=o.message,
+                    exchanges=[
+                        pb.AtExchange(command=c.decode("ascii").strip(), replies=r)
+                        for c, r in zip(o.result.sent, o.result.replies)
+                    ]
+                    if o.result is not None
+                    else [],
+                    baud=new_config.port_baud(new_config.port_for_imu(o.target.imu)),
+                )
+                for o in outcomes
+            ],
+            rate_hz=new_config.rate_hz,
+            mode=new_config.mode,
+            paused_ns=self.clock() - t0,
         )
 
     def clock_rpc(self, request: pb.ClockRequest, context: grpc.ServicerContext) -> pb.ClockResponse:

@@ -215,23 +215,41 @@ class ImuSetupRequest(_message.Message):
     mode: str
     def __init__(self, imus: _Optional[_Iterable[int]] = ..., rate_hz: _Optional[int] = ..., baud: _Optional[int] = ..., mode: _Optional[str] = ...) -> None: ...
 
+class AtExchange(_message.Message):
+    __slots__ = ("command", "replies")
+    COMMAND_FIELD_NUMBER: _ClassVar[int]
+    REPLIES_FIELD_NUMBER: _ClassVar[int]
+    command: str
+    replies: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, command: _Optional[str] = ..., replies: _Optional[_Iterable[str]] = ...) -> None: ...
+
 class ImuSetupResult(_message.Message):
-    __slots__ = ("imu", "port", "ok", "message")
+    __slots__ = ("imu", "port", "ok", "message", "exchanges", "baud")
     IMU_FIELD_NUMBER: _ClassVar[int]
     PORT_FIELD_NUMBER: _ClassVar[int]
     OK_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    EXCHANGES_FIELD_NUMBER: _ClassVar[int]
+    BAUD_FIELD_NUMBER: _ClassVar[int]
     imu: int
     port: str
     ok: bool
     message: str
-    def __init__(self, imu: _Optional[int] = ..., port: _Optional[str] = ..., ok: _Optional[bool] = ..., message: _Optional[str] = ...) -> None: ...
+    exchanges: _containers.RepeatedCompositeFieldContainer[AtExchange]
+    baud: int
+    def __init__(self, imu: _Optional[int] = ..., port: _Optional[str] = ..., ok: _Optional[bool] = ..., message: _Optional[str] = ..., exchanges: _Optional[_Iterable[_Union[AtExchange, _Mapping]]] = ..., baud: _Optional[int] = ...) -> None: ...
 
 class ImuSetupResponse(_message.Message):
-    __slots__ = ("results",)
+    __slots__ = ("results", "rate_hz", "mode", "paused_ns")
     RESULTS_FIELD_NUMBER: _ClassVar[int]
+    RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    PAUSED_NS_FIELD_NUMBER: _ClassVar[int]
     results: _containers.RepeatedCompositeFieldContainer[ImuSetupResult]
-    def __init__(self, results: _Optional[_Iterable[_Union[ImuSetupResult, _Mapping]]] = ...) -> None: ...
+    rate_hz: int
+    mode: str
+    paused_ns: int
+    def __init__(self, results: _Optional[_Iterable[_Union[ImuSetupResult, _Mapping]]] = ..., rate_hz: _Optional[int] = ..., mode: _Optional[str] = ..., paused_ns: _Optional[int] = ...) -> None: ...
 
 class ClockRequest(_message.Message):
     __slots__ = ("client_send_ns",)
