@@ -225,6 +225,14 @@ class ImuSynchronizer:
             self._emit_due(now_ns, out)
         return out
 
+    def next_deadline_ns(self) -> int | None:
+        """Host time (ns) past which ``flush`` emits the oldest pending frame; ``None`` while the grid is paused.
+
+        A caller that sleeps until this instant instead of a fixed period emits a frame that
+        lacks an IMU as soon as the policy allows, not up to one period later.
+        """
+        return self._next_time + self._wait if self._anchored else None
+
     def _anchor(self, h: int) -> None:
         self._anchored = True
         self._next_time = h

@@ -106,12 +106,19 @@ class SerialGloveSource(Source):
                 self._enqueue(frames)
 
     def _tick(self) -> None:
+        # Sleep until the synchronizer's next deadline, not a fixed period: a frame held for a
+        # lost sample then leaves at its deadline instead of up to a period after it.
         period_s = 1.0 / self.config.rate_hz
-        while not self._closed.wait(period_s):
+        wait_s = period_s
+        while not self._closed.wait(wait_s):
             with self._cond:
-                frames = self.sync.flush(time.monotonic_ns())
+                now = time.monotonic_ns()
+                frames = self.sync.flush(now)
                 if frames:
                     self._enqueue(frames)
+                deadline = self.sync.next_deadline_ns()
+            # flush() emits strictly after the deadline, hence the extra microsecond.
+            wait_s = period_s if deadline is None else min(period_s, max(0.0, (deadline - now) / 1e9 + 1e-6))
 
     def _enqueue(self, frames: list[GloveFrame]) -> None:
         queue = self._queue
