@@ -72,14 +72,22 @@ class HandTracker:
     Joints resting on a stale IMU keep that IMU's last reading and are flagged;
     joints whose IMU is missing hold their last valid rotation (identity if none)
     and are flagged — never invented.
+
+    With a ``refiner`` (e.g. ``fsglove_sdk.calibration.online.OnlineRefiner``),
+    every frame's IMU orientations in the model world feed
+    ``refiner.observe(time_ns, model_R_imu (16, 3, 3), usable (16,))``, and the
+    installations ``C_i`` it returns replace the profile's for that frame.
     """
 
-    def __init__(self, profile: CalibrationProfile, model: HandModelData, with_vertices: bool = False) -> None:
+    def __init__(
+        self, profile: CalibrationProfile, model: HandModelData, with_vertices: bool = False, refiner: object | None = None
+    ) -> None:
         if model.hand is not profile.hand:
             raise ValueError(f"profile is for the {profile.hand.value} hand but the model is {model.hand.value}")
         self.profile = profile
         self.model = model
         self.with_vertices = with_vertices
+        self.refiner = refiner
         self._hand = FastHand(model, profile.betas)
         self._A = profile.model_R_imuworld
         self._Ct = np.swapaxes(profile.link_R_imu, -1, -2)
@@ -102,7 +110,11 @@ class HandTracker:
                 usable[k] = True
             else:
                 quats[k] = (1.0, 0.0, 0.0, 0.0)
-        model_R_link = self._A @ quat_to_matrix(quats) @ self._Ct
+        model_R_imu = self._A @ quat_to_matrix(quats)
+        Ct = self._Ct
+        if self.refiner is not None:
+            Ct = np.swapaxes(self.refiner.observe(frame.frame_time_ns, model_R_imu, usable & frame.fresh), -1, -2)
+        model_R_link = model_R_imu @ Ct
         local = np.empty_like(model_R_link)
         local[0] = model_R_link[0]
         local[1:] = np.swapaxes(model_R_link[JOINT_PARENTS[1:]], -1, -2) @ model_R_link[1:]
