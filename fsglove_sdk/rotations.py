@@ -29,17 +29,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a ⊗ b`` of ``(..., 4)`` arrays (broadcasting)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    # Writing into one preallocated array avoids the stack copy (this runs per frame).
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -100,11 +98,16 @@ def axis_angle_to_quat(rotvec: np.ndarray) -> np.ndarray:
 
 def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
     """Axis-angle vectors ``(..., 3)``, radians, angle in ``[0, π]``, from quaternions ``(..., 4)``."""
-    q = quat_normalize(q)
-    vec = q[..., 1:]
-    sin_half = np.linalg.norm(vec, axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
-    scale = np.where(sin_half > 1e-8, angle / np.maximum(sin_half, _EPS), 2.0 + (angle**2) / 12.0)
+    q = np.asarray(q, dtype=float)
+    # The hemisphere flip (w < 0 → −q) keeps the angle in [0, π]; norms cancel in the ratio.
+    sign = np.where(q[..., :1] < 0, -1.0, 1.0)
+    vec = q[..., 1:] * sign
+    w = np.abs(q[..., :1])
+    sin_half = np.sqrt(np.sum(vec * vec, axis=-1, keepdims=True))
+    angle = 2.0 * np.arctan2(sin_half, w)
+    norm = np.sqrt(sin_half**2 + w**2)
+    # angle / sin(angle/2) → 2 / |q| as the angle → 0.
+    scale = np.where(sin_half > 1e-8 * norm, angle / np.maximum(sin_half, 1e-300), 2.0 / np.maximum(norm, 1e-300))
     return vec * scale
 
 
