@@ -69,7 +69,7 @@ class OnlineRefinerOptions:
     limit_sigma: float = PoseSolverOptions.limit_sigma
     correlation_s: float = 3.0
     initial_sigma: float = np.deg2rad(0.7)
-    walk_sigma: float = np.deg2rad(1.0)
+    walk_sigma: float = np.deg2rad(2.0)
     huber: float = 2.0
     max_correction: float = np.deg2rad(15.0)
     max_rate: float = np.deg2rad(1.0)
