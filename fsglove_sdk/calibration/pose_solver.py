@@ -62,6 +62,8 @@ class PoseSolverOptions:
     rest_tilt_sigma: float = np.deg2rad(5.0)
     use_functional: bool = True
     use_priors: bool = True
+    shared_heading: bool = False
+    """One heading for all IMUs (a single shared ``A``, the original paper's model) instead of one per IMU."""
     max_functional_samples: int = 32
 
 
@@ -155,8 +157,14 @@ class _Problem:
         self.C_nominal = nominal_link_R_imu(hand)
         self.n_params = self.N_H + self.N_C + 2 + 3 + 3
 
+    def headings(self, x) -> np.ndarray:
+        """``(16,)`` heading per IMU; with a shared heading, the first parameter for all."""
+        if self.opt.shared_heading:
+            return np.full(NUM_IMUS, x[0])
+        return x[: self.N_H]
+
     def unpack(self, x):
-        h = x[: self.N_H]
+        h = self.headings(x)
         c = x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3)
         g = x[self.N_H + self.N_C : self.N_H + self.N_C + 2]
         w1 = x[-6:-3]
@@ -202,7 +210,7 @@ class _Problem:
 
     def sparsity(self, n_samples: int) -> np.ndarray:
         """Which parameters each residual depends on (lets the solver group Jacobian columns)."""
-        cols_h = lambda i: [i]  # noqa: E731
+        cols_h = (lambda i: [0]) if self.opt.shared_heading else (lambda i: [i])  # noqa: E731
         cols_c = lambda i: list(range(self.N_H + 3 * i, self.N_H + 3 * i + 3))  # noqa: E731
         g_cols = [self.N_H + self.N_C, self.N_H + self.N_C + 1]
         pose_cols = [g_cols, g_cols + list(range(self.n_params - 6, self.n_params - 3)), g_cols + list(range(self.n_params - 3, self.n_params))]
@@ -289,7 +297,7 @@ def solve_pose_calibration(
         func_R = _select_functional(quat_to_matrix(np.asarray(functional_quats, dtype=float)), options.max_functional_samples)
     problem = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
     x0 = np.zeros(problem.n_params)
-    x0[: problem.N_H] = h0
+    x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
     n_samples = 0 if func_R is None else len(func_R)
     result = least_squares(
         problem.residuals,
@@ -312,7 +320,7 @@ def solve_pose_calibration(
         hand=hand,
         model_R_imuworld=A,
         link_R_imu=C,
-        heading_rad=np.angle(np.exp(1j * result.x[: problem.N_H])),
+        heading_rad=np.angle(np.exp(1j * problem.headings(result.x))),
         model_R_hand_poses=P,
         hold_residual_rad=hold_res,
         hinge_residual_rad=hinge_res,

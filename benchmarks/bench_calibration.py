@@ -1,0 +1,117 @@
+"""Calibration accuracy on simulated subjects (numbers are simulated, not measured on hardware).
+
+Per subject (β ~ N(0, I), ``hi229`` noise): the calibration session at finger imprecision
+σ, then free motion, then four held-out pinches. For every method — ours (pose, shape and
+ruler measurements), the paper's single shared A, per-IMU three-pose only, β = 0 and the
+oracle — prints joint-angle error (joints 1..15), wrist-relative fingertip error, held-out
+pinch distance, tracked-mesh error, shape error (estimated shape in the true pose) and
+calibration compute time; then joint-angle error at σ = 0 and 4°; then a glove stretching
+during the free motion, with and without online refinement.
+
+Run: ``python benchmarks/bench_calibration.py [--subjects 20] [--seconds 60] [--eval-every 5]``
+(quick: ``--subjects 3 --seconds 20``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.sim.calibration_study import METHODS, calibrate_method, evaluate, simulate_subject, with_stretch
+
+
+def _p95(values) -> float:
+    return float(np.percentile(np.concatenate([np.ravel(v) for v in values]), 95))
+
+
+def _mean(values) -> float:
+    return float(np.mean(np.concatenate([np.ravel(v) for v in values])))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--subjects", type=int, default=20)
+    parser.add_argument("--seconds", type=float, default=60.0, help="free motion after calibration, s")
+    parser.add_argument("--eval-every", type=int, default=5, help="mesh metrics on every n-th frame")
+    parser.add_argument("--stretch", type=float, default=3.0, help="glove stretch of the stretched run, deg/min")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    model = load_hand_model("right")
+    start = time.perf_counter()
+    main_rows = {m: {k: [] for k in ("joint_deg", "tip_mm", "pinch_mm", "mesh_mm", "shape_mm", "ms")} for m in METHODS}
+    refused = {m: 0 for m in METHODS}
+    sigma_rows = {s: {m: [] for m in METHODS if m != "beta = 0"} for s in (0.0, 4.0)}
+    stretch_rows = {k: [] for k in ("calibrated", "calibrated + online", "no stretch", "no stretch + online")}
+    refine_us = []
+    corrections = []
+    for seed in range(args.subjects):
+        subject = simulate_subject(model, seed, 2.0, args.seconds)
+        ours = None
+        for method in METHODS:
+            result = calibrate_method(subject, model, method)
+            refused[method] += result.refused
+            errors = evaluate(subject, model, result.profile, args.eval_every)
+            for key, value in errors.items():
+                main_rows[method][key].append(value)
+            main_rows[method]["ms"].append(result.compute_ms)
+            if method == "ours":
+                ours = result.profile
+        stretched = with_stretch(subject, model, args.stretch)
+        for name, subj, refine in (("calibrated", stretched, False), ("calibrated + online", stretched, True),
+                                   ("no stretch", subject, False), ("no stretch + online", subject, True)):  # fmt: skip
+            t = time.perf_counter()
+            errors = evaluate(subj, model, ours, shape_metrics=False, refine=refine)
+            if refine:
+                refine_us.append((time.perf_counter() - t) / len(subj.free) * 1e6)
+            stretch_rows[name].append(errors["joint_deg"])
+        for sigma in sigma_rows:
+            other = simulate_subject(model, seed, sigma, args.seconds, held_out_pinches=False)
+            for method in sigma_rows[sigma]:
+                result = calibrate_method(other, model, method, solve_shape=False)
+                sigma_rows[sigma][method].append(evaluate(other, model, result.profile, shape_metrics=False)["joint_deg"])
+        print(f"subject {seed + 1}/{args.subjects} done, {time.perf_counter() - start:.0f} s", flush=True)
+
+    n = args.subjects
+    print()
+    print(f"## Calibration accuracy, {n} simulated subjects, hi229 noise, σ = 2°, {args.seconds:g} s free motion (simulated)")
+    print()
+    print("| method | joint mean (deg) | joint p95 (deg) | fingertip mean (mm) | pinch mean (mm) | pinch p95 (mm) "
+          "| mesh tracked (mm) | mesh same pose (mm) | compute (ms) | refused |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for m, r in main_rows.items():
+        ms = f"{np.mean(r['ms']):.0f}" if m != "oracle" else "-"
+        print(f"| {m} | {_mean(r['joint_deg']):.2f} | {_p95(r['joint_deg']):.2f} | {_mean(r['tip_mm']):.2f} | "
+              f"{_mean(r['pinch_mm']):.2f} | {_p95(r['pinch_mm']):.2f} | {_mean(r['mesh_mm']):.2f} | "
+              f"{_mean(r['shape_mm']):.2f} | {ms} | {refused[m]}/{n} |")  # fmt: skip
+    print()
+    print("mesh tracked: estimated pose and shape vs the true mesh, wrist-relative, mean over vertices; "
+          "mesh same pose: estimated shape in the true pose (shape error alone); every "
+          f"{args.eval_every}th frame. Pose baselines use the same shape solver (pinches + ruler). "
+          "refused: rejected by the default refusal checks (baselines are kept anyway for the table).")  # fmt: skip
+    print()
+    print("## Joint-angle error (deg, mean / p95) against finger imprecision σ in the reference holds (simulated)")
+    print()
+    print("| method | σ = 0 | σ = 2° | σ = 4° |")
+    print("|---|---|---|---|")
+    for m in sigma_rows[0.0]:
+        cells = [sigma_rows[0.0][m], main_rows[m]["joint_deg"], sigma_rows[4.0][m]]
+        print(f"| {m} | " + " | ".join(f"{_mean(c):.2f} / {_p95(c):.2f}" for c in cells) + " |")
+    print()
+    print(f"## Glove stretching {args.stretch:g} deg/min during the free motion, ours, σ = 2° (simulated)")
+    print()
+    print("| stream | joint mean (deg) | joint p95 (deg) | last third mean (deg) |")
+    print("|---|---|---|---|")
+    for name, errs in stretch_rows.items():
+        third = [e[-len(e) // 3 :] for e in errs]
+        print(f"| {name} | {_mean(errs):.2f} | {_p95(errs):.2f} | {_mean(third):.2f} |")
+    print()
+    print(f"online refinement: {np.mean(refine_us):.0f} µs/frame on average (observe + batched pose; "
+          f"an update every {160 * 5} frames). Total run {time.perf_counter() - start:.0f} s.")
+
+
+if __name__ == "__main__":
+    main()
