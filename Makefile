@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PIP_INSTALL := $(PY) -m pip install --quiet --constraint constraints.txt
 
-.PHONY: demo test test-slow bench install proto clean
+.PHONY: demo test test-slow bench docs install proto clean
 
 $(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins/exporters/pyproject.toml plugins/retarget/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# docs/cli.md is generated from the CLI's own parser; tests/test_cli_reference.py checks it.
+docs: $(STAMP)
+	$(PY) -m fsglove_sdk.cli.reference docs/cli.md
 
 # Generated gRPC code, committed. protoc writes absolute imports ("from fsglove.v1
 # import glove_pb2"); the sed step turns them into package-relative ones so the
