@@ -1,14 +1,23 @@
-"""The end-to-end demo pipeline, without presentation: simulated glove → driver → calibration → hand stream.
+"""The end-to-end demo pipeline, without presentation.
 
-A simulated user calibrates a simulated glove streaming HI229 frames on 16
-virtual serial ports; the real serial driver and synchronizer read them; the
-guided session captures the calibration, DiffHCal solves it, and the
-calibrated hand stream runs on the rest of the session. Everything is
-compared with the simulator's ground truth.
+For each hand: a simulated user wears a simulated glove streaming HI229 frames
+on 16 virtual serial ports; ``fsglove serve`` (its own process) reads them with
+the serial driver and serves them over gRPC on loopback; the PC client receives
+them, a simulated NatNet tracker on the back of the hand supplies wrist poses;
+the guided session captures the calibration (reference poses, functional
+motion, pinches, tracker alignment), DiffHCal solves it, and the calibrated
+hand stream runs live — retargeted onto a LEAP hand and exported to MCAP, BVH
+and OpenVR-style JSON. Everything is measured against the simulator's ground
+truth. Plugins are used through the registry, as any application would.
 """
 
 from __future__ import annotations
 
+import socket
+import subprocess
+import sys
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,115 +26,323 @@ import numpy as np
 
 from fsglove_sdk.calibration.calibrate import CalibrationResult, calibrate
 from fsglove_sdk.calibration.profile import save_profile
-from fsglove_sdk.calibration.session import CalibrationSession, StepProgress
-from fsglove_sdk.datamodel import HandSide, ImuHealth
+from fsglove_sdk.calibration.session import CalibrationSession
+from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.measurements import HandMeasurements, measure_hand
-from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST
+from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST, PULP_GROUPS
 from fsglove_sdk.hand.resolve import load_hand_model
-from fsglove_sdk.hand_stream import HandTracker
-from fsglove_sdk.metrics import joint_angle_error
-from fsglove_sdk.sim.calibration_user import subject_betas
-from fsglove_sdk.sim.source import SimulatedGloveSource, calibration_motion
-from fsglove_sdk.stream_stats import StreamStats
+from fsglove_sdk.hand_stream import HandFrame, HandTracker
+from fsglove_sdk.metrics import joint_angle_error, pinch_distance
+from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_TRACKERS
+from fsglove_sdk.registry import load
+from fsglove_sdk.rotations import axis_angle_to_matrix
+from fsglove_sdk.sim.calibration_user import PINCH_FINGERS, session_motion, subject_betas
+from fsglove_sdk.sim.glove import SimulatedGlove
+from fsglove_sdk.tracking import PoseAligner, dorsal_angular_speed, estimate_time_offset, tracker_angular_speed
+from fsglove_sdk.transport.client_source import GrpcGloveSource
+
+MESH_EVERY = 5
+"""Mesh error is measured on every n-th streamed frame (the rest use keypoints only)."""
+
+
+@dataclass
+class HandReport:
+    """What the demo measured for one hand.
+
+    Attributes:
+        hand: Hand side.
+        ticks: Glove ticks the simulator wrote.
+        injected: Simulator per-sample counts (sent, dropped, corrupted, overflow).
+        frames_received: Glove frames the gRPC client delivered.
+        gaps: Sequence gaps the client reported.
+        latency_ms: Serial arrival on the server → frame in the client: p50, p99, max.
+        calibration: The calibration result (profile, residuals).
+        profile_path: Where the profile went.
+        tracker_offset_ms: Estimated tracker→glove time offset, ms (and its confidence).
+        times_s: ``(N,)`` stream time of each compared frame, s.
+        joint_error_deg: ``(N, 15)`` joint-angle error against ground truth.
+        fingertip_error_mm: ``(N, 5)`` wrist-relative fingertip error.
+        mesh_error_mm: ``(M,)`` mean per-vertex error of the hand-frame mesh.
+        wrist_error_mm: ``(N,)`` wrist position error (tracker through the calibration).
+        pinch_mm: Finger → estimated thumb–finger pad distance in the held-out pinches.
+        robot_pinch: Finger → share of held-out pinch frames the LEAP closed.
+        retarget_ms: Per-frame retargeting time, p50 and p99.
+        exports: Files written.
+        sample_poses: A few (estimated, true) poses with their betas, for pictures.
+        true_betas: The subject's shape.
+    """
+
+    hand: HandSide
+    ticks: int = 0
+    injected: dict[str, int] = field(default_factory=dict)
+    frames_received: int = 0
+    gaps: int = 0
+    latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    calibration: CalibrationResult | None = None
+    profile_path: Path | None = None
+    tracker_offset_ms: tuple[float, float] = (float("nan"), 0.0)
+    times_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    joint_error_deg: np.ndarray = field(default_factory=lambda: np.empty((0, 15)))
+    fingertip_error_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 5)))
+    mesh_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
+    wrist_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
+    pinch_mm: dict[str, float] = field(default_factory=dict)
+    robot_pinch: dict[str, float] = field(default_factory=dict)
+    retarget_ms: tuple[float, float] = (float("nan"), float("nan"))
+    exports: list[Path] = field(default_factory=list)
+    sample_poses: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
+    retarget_samples: list[tuple[HandFrame, dict[str, float]]] = field(default_factory=list)
 
 
 @dataclass
 class DemoReport:
-    """What the demo measured.
+    """Both hands, and where the time went (stage → seconds)."""
 
-    Attributes:
-        hand: Hand side.
-        stats: Stream statistics of every glove frame.
-        health: Final per-IMU health from the driver.
-        ticks: Glove ticks the simulator wrote (16 IMU samples each).
-        injected: Simulator per-sample counts (``sent``, ``dropped``, ``corrupted``, ``overflow``).
-        calibration: The calibration result.
-        profile_path: Where the profile was written.
-        joint_error_deg: ``(N, 15)`` joint-angle error of the streamed frames against ground truth.
-        fingertip_error_mm: ``(N, 5)`` wrist-relative fingertip error against ground truth.
-        true_betas: The simulated subject's shape.
-    """
+    hands: dict[str, HandReport]
+    out_dir: Path
+    timings: dict[str, float] = field(default_factory=dict)
 
-    hand: HandSide
-    stats: StreamStats
-    health: list[ImuHealth]
-    ticks: int
-    injected: dict[str, int]
-    calibration: CalibrationResult
-    profile_path: Path
-    joint_error_deg: np.ndarray = field(default_factory=lambda: np.empty((0, 15)))
-    fingertip_error_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 5)))
-    true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
 
-    @property
-    def crc_errors(self) -> int:
-        return sum(h.crc_errors for h in self.health)
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _hand_local(pose: np.ndarray) -> np.ndarray:
+    """The pose with the wrist at identity: hand-frame comparisons are free of the world gauge."""
+    local = np.array(pose, dtype=float)
+    local[..., 0, :] = 0.0
+    return local
+
+
+class _HandRun:
+    """One hand's pipeline: glove → serve → client → calibration → stream → retarget → export."""
+
+    def __init__(self, hand: HandSide, seed: int, stream_s: float, out_dir: Path, emit: Callable[[str, object], None]) -> None:
+        self.hand = hand
+        self.emit = emit
+        self.out_dir = out_dir
+        self.model = load_hand_model(hand)
+        self.betas = subject_betas(seed, self.model.num_betas)
+        self.report = HandReport(hand=hand, true_betas=self.betas)
+        self.motion, self.spans, _ = session_motion(self.model, self.betas, seed, stream_s)
+        self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion)
+        self.true_hand = FastHand(self.model, self.betas)
+        # The tracker's world and its mount on the hand: what the calibration must find.
+        self.model_R_trackerworld = axis_angle_to_matrix(np.array([0.0, 0.7 if hand is HandSide.RIGHT else -0.5, 0.1]))
+        self.body_T_wrist = np.eye(4)
+        self.body_T_wrist[:3, :3] = axis_angle_to_matrix(np.array([0.05, -0.1, 0.15]))
+        self.body_T_wrist[:3, 3] = [0.0, -0.035, 0.01]
+        self.error: BaseException | None = None
+        self._server: subprocess.Popen | None = None
+        self._client: GrpcGloveSource | None = None
+        self._aligner: PoseAligner | None = None
+        self._tracker = None
+        self._closed = False
+
+    def start(self) -> None:
+        """Open the ports, start ``fsglove serve`` and the client, then the glove and the tracker."""
+        self.glove.open()
+        config = self.glove.write_config(self.out_dir / f"glove_{self.hand.value}.toml")
+        port = _free_port()
+        self._server = subprocess.Popen(
+            [sys.executable, "-m", "fsglove_sdk.cli.main", "serve", "--config", str(config), "--bind", f"127.0.0.1:{port}"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+        self._client = GrpcGloveSource(f"127.0.0.1:{port}")
+        deadline = time.monotonic() + 30.0
+        while not all(h.connected for h in self._client.health()):
+            if self._server.poll() is not None:
+                raise RuntimeError(f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{self.hand.value}: fsglove serve did not open the glove's ports within 30 s")
+            time.sleep(0.05)
+        self.emit("stage", f"{self.hand.value}: fsglove serve on 127.0.0.1:{port} reads 16 virtual serial ports ({self.glove.port_paths[0]}, ...)")
+        tracker_cls = load(GROUP_TRACKERS, "sim")
+        rest_wrist = self.true_hand.joints_rest[0]
+        self._tracker = tracker_cls(self.glove.ground_truth, seed=7, model_R_trackerworld=self.model_R_trackerworld,
+                                    body_T_wrist=self.body_T_wrist, wrist_rest_m=rest_wrist)  # fmt: skip
+        # The tracker stamps poses with its own clock (here: in step with the host's, 5 ms before
+        # they arrive); the offset is estimated from the data after the calibration.
+        self._aligner = PoseAligner(self._tracker, body="hand", clock="tracker")
+        self.glove.start()
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except BaseException as exc:  # reported by the caller, after the other hand finished
+            self.error = exc
+        finally:
+            self.close()
+
+    def _run(self) -> None:
+        session = CalibrationSession()
+        frames = self._client.frames()
+        calib_frames = []
+        for frame in frames:
+            calib_frames.append(frame)
+            progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns))
+            self.emit("progress", (self.hand, progress))
+            if session.complete:
+                break
+        if not session.complete:
+            raise RuntimeError(f"{self.hand.value}: the stream ended during calibration step {session.current.name}")
+        self.emit("stage", f"{self.hand.value}: calibration captured; solving pose, shape and tracker alignment")
+        ruler = measure_hand(self.model, self.betas)
+        rng = np.random.default_rng(int(self.hand is HandSide.LEFT))
+        measured = HandMeasurements(ruler.length_m + rng.uniform(-0.002, 0.002), ruler.breadth_m + rng.uniform(-0.002, 0.002))
+        mount_prior = self.body_T_wrist[:3, 3] + np.array([0.004, -0.003, 0.002])
+        result = calibrate(session.capture, self.model, measurements=measured, mount_body_p_wrist=mount_prior, user="simulated")
+        profile_path = save_profile(result.profile, self.out_dir / f"profile_{self.hand.value}.json")
+        self.report.calibration, self.report.profile_path = result, profile_path
+
+        gt, gs = dorsal_angular_speed(calib_frames)
+        tt, ts = tracker_angular_speed(self._aligner.received, clock="tracker")
+        estimate = estimate_time_offset(gt, gs, tt, ts, max_offset_ns=100_000_000)
+        self._aligner.set_offset(estimate.offset_ns)
+        self.report.tracker_offset_ms = (estimate.offset_ns / 1e6, estimate.confidence)
+        self.emit("stage", f"{self.hand.value}: profile {profile_path.name}; tracker offset {estimate.offset_ns / 1e6:+.1f} ms; streaming")
+        self._stream(frames, result)
+
+    def _stream(self, frames, result: CalibrationResult) -> None:
+        profile = result.profile
+        tracker = HandTracker(profile, self.model)
+        est_hand = FastHand(self.model, profile.betas)
+        retargeter = load(GROUP_RETARGETERS, "mink")(robot=f"leap_{self.hand.value}", model=self.model)
+        stem = self.out_dir / f"demo_{self.hand.value}"
+        exporters = [
+            load(GROUP_EXPORTERS, "mcap")(f"{stem}.mcap", {"profiles": [profile], "mesh_rate_hz": 2}),
+            load(GROUP_EXPORTERS, "bvh")(f"{stem}.bvh", {"hand": self.hand.value}),
+            load(GROUP_EXPORTERS, "openvr")(f"{stem}.openvr.jsonl", {}),
+        ]
+        heldout = {f: self.spans[f"heldout_pinch_{f}"] for f in PINCH_FINGERS}
+        pinch_mm = {f: [] for f in PINCH_FINGERS}
+        robot_closed = {f: [] for f in PINCH_FINGERS}
+        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns = [], [], [], [], [], []
+        t0 = None
+        rest_wrist = self.true_hand.joints_rest[0]
+        try:
+            for n, frame in enumerate(frames):
+                if self.glove.finished and frame.frame_time_ns > self.glove.ground_truth.frames()[-1].host_time_ns:
+                    break  # the simulated session is over; the server only repeats stale frames now
+                hand_frame = tracker.process(frame, self._aligner.pose_at(frame.frame_time_ns))
+                start = time.perf_counter_ns()
+                robot = retargeter.step(hand_frame)
+                retarget_ns.append(time.perf_counter_ns() - start)
+                exporters[0].write(frame)
+                for exporter in exporters:
+                    exporter.write(hand_frame)
+                truth = self.glove.ground_truth.lookup(frame.frame_time_ns, tolerance_ns=6_000_000)
+                if truth is None or not hand_frame.joint_valid.all():
+                    continue
+                t0 = frame.frame_time_ns if t0 is None else t0
+                times.append((frame.frame_time_ns - t0) / 1e9)
+                joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
+                _, _, true_kp = self.true_hand.forward(truth.pose)
+                est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
+                tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
+                if hand_frame.tracked:
+                    wrist_err.append(np.linalg.norm(hand_frame.world_p_wrist - (rest_wrist + truth.wrist_position)) * 1e3)
+                index = int(truth.frame_index)
+                in_pinch = next((f for f, (a, b) in heldout.items() if a + 20 <= index < b), None)
+                if in_pinch or n % MESH_EVERY == 0:
+                    est_v, est_j, _ = est_hand.forward(_hand_local(hand_frame.pose))
+                    true_v, true_j, _ = self.true_hand.forward(_hand_local(truth.pose))
+                    est_v = est_v - est_j[0]
+                    true_v = true_v - true_j[0]
+                    mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
+                    if len(self.report.sample_poses) < 4 and n % 400 == 0:
+                        self.report.sample_poses.append((hand_frame.pose.copy(), truth.pose.copy()))
+                    if n % 400 == 0 and len(self.report.retarget_samples) < 3:
+                        self.report.retarget_samples.append((hand_frame, robot.named()))
+                    if in_pinch:
+                        groups = self.model.vertex_groups
+                        pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
+                        robot_closed[in_pinch].append(robot.diagnostics.pinch_weight.get(_robot_finger(in_pinch), 0.0) >= 0.5)
+        finally:
+            for exporter in exporters:
+                exporter.close()
+        r = self.report
+        r.times_s = np.array(times)
+        r.joint_error_deg = np.array(joint_err).reshape(-1, 15)
+        r.fingertip_error_mm = np.array(tip_err).reshape(-1, 5)
+        r.mesh_error_mm = np.array(mesh_err)
+        r.wrist_error_mm = np.array(wrist_err)
+        r.pinch_mm = {f: float(np.median(v)) for f, v in pinch_mm.items() if v}
+        r.robot_pinch = {f: float(np.mean(v)) for f, v in robot_closed.items() if v and _robot_finger(f)}
+        r.retarget_ms = (float(np.percentile(retarget_ns, 50)) / 1e6, float(np.percentile(retarget_ns, 99)) / 1e6) if retarget_ns else r.retarget_ms
+        r.exports = [Path(e.path) for e in exporters]
+
+    def close(self) -> None:
+        """Stop everything and collect the counters. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        r = self.report
+        if self._client is not None:
+            summary = self._client.sample_latency.summary()
+            r.latency_ms = (summary["p50_ms"], summary["p99_ms"], summary["max_ms"])
+            r.frames_received = self._client.counters.frames
+            r.gaps = len(self._client.gaps)
+            self._client.close()
+        self.glove.stop()
+        r.ticks = len(self.glove.ground_truth)
+        r.injected = self.glove.ground_truth.event_counts()
+        if self._aligner is not None:
+            self._aligner.close()
+        if self._tracker is not None:
+            self._tracker.close()
+        if self._server is not None:
+            self._server.terminate()
+            try:
+                self._server.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self._server.kill()
+
+
+def _robot_finger(human: str) -> str | None:
+    """The LEAP finger a human finger drives (the LEAP has no little finger)."""
+    return {"index": "index", "middle": "middle", "ring": "ring"}.get(human)
 
 
 def run_demo(
     out_dir: Path,
-    hand: HandSide | str = HandSide.RIGHT,
     seed: int = 7,
-    stream_s: float = 10.0,
-    on_progress: Callable[[StepProgress], None] | None = None,
-    on_stage: Callable[[str], None] | None = None,
+    stream_s: float = 20.0,
+    hands: tuple[str, ...] = ("right", "left"),
+    on_event: Callable[[str, object], None] | None = None,
 ) -> DemoReport:
-    """Run the simulated glove end to end and measure it against ground truth."""
-    hand = HandSide.parse(hand)
-    stage = on_stage or (lambda _msg: None)
+    """Run both hands end to end (in parallel) and measure them against ground truth.
+
+    ``on_event(kind, payload)`` receives ``("stage", str)`` and ``("progress", (hand, StepProgress))``.
+    """
+    emit = on_event or (lambda kind, payload: None)
     out_dir.mkdir(parents=True, exist_ok=True)
-    model = load_hand_model(hand)
-    betas = subject_betas(seed, model.num_betas)
-    stage(f"simulating subject {seed}: a {hand.value} hand, {measure_hand(model, betas).length_m * 1e3:.0f} mm long")
-    motion = calibration_motion(hand, seed, stream_s)
-    source = SimulatedGloveSource(hand=hand, seed=seed, motion=motion)
-    stage(f"glove streaming on {len(source.glove.port_paths)} virtual serial ports ({source.glove.port_paths[0]}, ...)")
-    session = CalibrationSession()
-    stats = StreamStats()
-    tracker: HandTracker | None = None
-    truth_hand = FastHand(model, betas)
-    joint_err, tip_err = [], []
-    result = None
-    profile_path = out_dir / f"profile_{hand.value}.json"
-    with source:
-        for frame in source.frames():
-            stats.add(frame)
-            if tracker is None:
-                progress = session.feed(frame)
-                if on_progress:
-                    on_progress(progress)
-                if session.complete:
-                    stage("calibration captured; solving pose, shape")
-                    ruler = measure_hand(model, betas)
-                    result = calibrate(session.capture, model, measurements=HandMeasurements(ruler.length_m, ruler.breadth_m), user=f"sim-{seed}")
-                    save_profile(result.profile, profile_path)
-                    tracker = HandTracker(result.profile, model)
-                    stage(f"profile written to {profile_path}; streaming the calibrated hand")
-                continue
-            hand_frame = tracker.process(frame)
-            truth = source.ground_truth.lookup(frame.frame_time_ns, tolerance_ns=6_000_000)
-            if truth is None or not hand_frame.joint_valid.all():
-                continue
-            joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
-            _, _, true_kp = truth_hand.forward(truth.pose)
-            est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
-            true_tips = true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]
-            tip_err.append(np.linalg.norm(est_tips - true_tips, axis=-1) * 1e3)
-        health = source.health()
-        injected = source.ground_truth.event_counts()
-        ticks = len(source.ground_truth)
-    if result is None:
-        raise RuntimeError(f"the simulated calibration did not complete (stopped at {session.current.name})")
-    return DemoReport(
-        hand=hand,
-        stats=stats,
-        health=health,
-        ticks=ticks,
-        injected=injected,
-        calibration=result,
-        profile_path=profile_path,
-        joint_error_deg=np.array(joint_err).reshape(-1, 15),
-        fingertip_error_mm=np.array(tip_err).reshape(-1, 5),
-        true_betas=betas,
-    )
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    runs = [_HandRun(HandSide.parse(h), seed + i, stream_s, out_dir, emit) for i, h in enumerate(hands)]
+    timings["simulate users (motion, pinches)"] = time.perf_counter() - start
+    try:
+        t = time.perf_counter()
+        for run in runs:
+            run.start()
+        timings["start servers, clients, trackers"] = time.perf_counter() - t
+        t = time.perf_counter()
+        threads = [threading.Thread(target=run.run, name=f"demo-{run.hand.value}") for run in runs]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        timings["calibrate + stream (real time)"] = time.perf_counter() - t
+    finally:
+        for run in runs:
+            run.close()
+    for run in runs:
+        if run.error is not None:
+            raise RuntimeError(f"{run.hand.value} hand: {run.error}") from run.error
+    return DemoReport({run.hand.value: run.report for run in runs}, out_dir, timings)
+

@@ -1,4 +1,4 @@
-"""``fsglove demo``: the simulated glove end to end, with a summary against ground truth."""
+"""``fsglove demo``: both simulated gloves end to end, with a summary against ground truth."""
 
 from __future__ import annotations
 
@@ -6,64 +6,83 @@ import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("demo", help="simulated glove → serial driver → calibration → calibrated hand stream")
-    p.add_argument("--hand", default="right", choices=("right", "left"))
-    p.add_argument("--seed", type=int, default=7, help="simulated subject")
-    p.add_argument("--stream", type=float, default=10.0, help="seconds of calibrated stream after the calibration")
+    p = subparsers.add_parser(
+        "demo", help="simulated gloves → fsglove serve → client → calibration → calibrated stream → LEAP → exports"
+    )
+    p.add_argument("--seed", type=int, default=7, help="first simulated subject")
+    p.add_argument("--stream", type=float, default=20.0, help="seconds of calibrated stream after the calibration")
+    p.add_argument("--quick", action="store_true", help="short stream (3 s) for a fast check")
+    p.add_argument("--hands", default="right,left", help="comma-separated hands to simulate")
     p.add_argument("--out", default="demo_output", help="folder for the outputs")
     p.set_defaults(func=run)
 
 
+def summary_rows(report) -> list[tuple[str, ...]]:
+    """The summary table: one row per measure, one column per hand."""
+    import numpy as np
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if len(a) else float("nan")
+
+    rows = []
+    hands = list(report.hands.values())
+
+    def row(name, fn):
+        rows.append((name, *(fn(h) for h in hands)))
+
+    row("glove ticks written / frames delivered", lambda h: f"{h.ticks} / {h.frames_received}")
+    row("IMU samples dropped / corrupted (injected)", lambda h: f"{h.injected.get('dropped', 0)} / {h.injected.get('corrupted', 0)}")
+    row("serial arrival → client, p50 / p99", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
+    row("calibration compute", lambda h: f"{h.calibration.compute_ms:.0f} ms")
+    row("IMU heading spread found", lambda h: f"{h.calibration.profile.residuals['heading_spread_deg']:.1f}°")
+    row("tracker time offset (confidence)", lambda h: f"{h.tracker_offset_ms[0]:+.1f} ms ({h.tracker_offset_ms[1]:.2f})")
+    row("joint-angle error mean / p95", lambda h: f"{h.joint_error_deg.mean():.2f}° / {pct(h.joint_error_deg, 95):.2f}°")
+    row("fingertip error (wrist-relative) mean / p95", lambda h: f"{h.fingertip_error_mm.mean():.1f} / {pct(h.fingertip_error_mm, 95):.1f} mm")
+    row("mesh error (hand frame) mean", lambda h: f"{h.mesh_error_mm.mean():.1f} mm")
+    row("wrist position error median / p95", lambda h: f"{pct(h.wrist_error_mm, 50):.1f} / {pct(h.wrist_error_mm, 95):.1f} mm")
+    row("held-out pinch distance (median per finger)", lambda h: " ".join(f"{v:.1f}" for v in h.pinch_mm.values()) + " mm")
+    row("LEAP pinch closed (index/middle/ring)", lambda h: " ".join(f"{100 * v:.0f}%" for v in h.robot_pinch.values()))
+    row("LEAP retarget p50 / p99", lambda h: f"{h.retarget_ms[0]:.2f} / {h.retarget_ms[1]:.2f} ms")
+    row("β estimated (first 3) vs true", lambda h: f"{np.round(h.calibration.profile.betas[:3], 1)} vs {np.round(h.true_betas[:3], 1)}")
+    return rows
+
+
 def run(args: argparse.Namespace) -> int:
+    import time
     from pathlib import Path
 
-    import numpy as np
     from rich.console import Console
     from rich.table import Table
 
-    from fsglove_sdk.cli.health_view import health_table
     from fsglove_sdk.demo import run_demo
 
     console = Console()
-    last_step = {"name": None, "msg": None}
+    start = time.monotonic()
 
-    def on_progress(p) -> None:
-        if p.step.name != last_step["name"] or (p.message != last_step["msg"] and p.state.value in ("done", "waiting")):
-            console.print(f"  [cyan]{p.step.name:<13}[/cyan] {p.state.value:<10} {p.message}")
-            last_step.update(name=p.step.name, msg=p.message)
+    def on_event(kind: str, payload) -> None:
+        stamp = f"[dim]{time.monotonic() - start:5.1f}s[/dim]"
+        if kind == "stage":
+            console.print(f"{stamp} [bold]▶[/bold] {payload}")
+        elif kind == "progress":
+            hand, progress = payload
+            if progress.state.value == "done":
+                console.print(f"{stamp}   {hand.value:<5} [green]✓[/green] {progress.step.name}")
 
-    console.rule("fsglove demo")
-    report = run_demo(Path(args.out), args.hand, args.seed, args.stream, on_progress, lambda m: console.print(f"[bold]▶ {m}[/bold]"))
-    console.print(health_table(report.health, report.stats, title=f"IMU health ({report.hand.value} glove)"))
+    console.rule("fsglove demo — simulated gloves, no hardware, no MANO licence")
+    stream = 3.0 if args.quick else args.stream
+    hands = tuple(h.strip() for h in args.hands.split(",") if h.strip())
+    report = run_demo(Path(args.out), seed=args.seed, stream_s=stream, hands=hands, on_event=on_event)
 
-    cal = report.calibration
-    res = cal.profile.residuals
-    summary = Table(title="summary (simulated; accuracy against the simulator's ground truth)")
-    summary.add_column("measure")
-    summary.add_column("value", justify="right")
-    s = report.stats
-    inj = report.injected
-    stale = 100.0 * s.stale.sum() / max(s.frames * 16, 1)
-    rows = [
-        ("glove frames emitted / ticks written", f"{s.frames} / {report.ticks}"),
-        ("IMU samples sent / dropped / corrupted", f"{inj.get('sent', 0)} / {inj.get('dropped', 0)} / {inj.get('corrupted', 0)}"),
-        ("CRC errors found / corruptions injected", f"{report.crc_errors} / {inj.get('corrupted', 0)}"),
-        ("stale IMU slots", f"{stale:.2f} %"),
-        ("calibration compute", f"{cal.compute_ms:.0f} ms"),
-        ("IMU heading spread (magnetometer disagreement)", f"{res['heading_spread_deg']:.1f}°"),
-        ("worst reference-hold residual", f"{max(max(v) for v in res['hold_residual_deg'].values()):.2f}°"),
-        ("β estimated (first 3) / true", f"{np.round(cal.profile.betas[:3], 2)} / {np.round(report.true_betas[:3], 2)}"),
-    ]
-    if len(report.joint_error_deg):
-        e = report.joint_error_deg
-        t = report.fingertip_error_mm
-        rows += [
-            ("joint-angle error mean / p95", f"{e.mean():.2f}° / {np.percentile(e, 95):.2f}°"),
-            ("wrist-relative fingertip error mean / p95", f"{t.mean():.1f} mm / {np.percentile(t, 95):.1f} mm"),
-            ("calibrated frames compared", str(len(e))),
-        ]
-    for name, value in rows:
-        summary.add_row(name, value)
-    console.print(summary)
-    console.print(f"outputs in [bold]{Path(args.out).resolve()}[/bold] (profile: {report.profile_path.name})")
+    table = Table(title="summary — simulated; accuracy against the simulator's ground truth")
+    table.add_column("measure")
+    for hand in report.hands:
+        table.add_column(hand, justify="right")
+    for row in summary_rows(report):
+        table.add_row(*row)
+    console.print(table)
+    for stage, seconds in report.timings.items():
+        console.print(f"  {stage}: {seconds:.1f} s")
+    console.print(f"outputs in [bold]{report.out_dir.resolve()}[/bold]:")
+    for path in sorted(report.out_dir.iterdir()):
+        console.print(f"  {path.name}")
     return 0

@@ -190,3 +190,44 @@ def calibration_then_free_motion(
 def subject_betas(seed: int, num_betas: int = 10) -> np.ndarray:
     """The shape ``(num_betas,)`` of simulated subject ``seed``: β ~ N(0, I)."""
     return np.random.default_rng([seed, 0x5EED]).normal(0.0, 1.0, num_betas)
+
+
+def session_motion(
+    model: HandModelData,
+    betas: np.ndarray,
+    seed: int,
+    free_s: float,
+    spec: UserSpec | None = None,
+    rate_hz: float = 100.0,
+) -> tuple[Motion, dict[str, tuple[int, int]], CalibrationPerformance]:
+    """Calibration, ``free_s`` seconds of use, then four new (held-out) pinches.
+
+    Returns the motion, the spans of every step (calibration steps by their session
+    names, held-out pinch holds as ``heldout_pinch_<finger>``), and the calibration part.
+    """
+    from fsglove_sdk.sim.motion import MotionSpec, generate_motion, join
+    from fsglove_sdk.sim.pinch import pinch_pose
+
+    spec = spec or UserSpec()
+    rng = np.random.default_rng(seed)
+    performance = perform_calibration(model, betas, rng, spec, rate_hz)
+    free = generate_motion(
+        MotionSpec(duration_s=free_s, rate_hz=rate_hz), rng, model.hand, performance.frames,
+        start_angles=performance.motion.angles[-1], start_position=performance.motion.wrist_position[-1],
+    )  # fmt: skip
+    spans = dict(performance.spans)
+    count = len(performance.motion) + len(free)
+    pieces = []
+    current = free.angles[-1]
+    position = free.wrist_position[-1]
+    for finger in PINCH_FINGERS:
+        target = pose_to_anatomical(pinch_pose(model, betas, finger, rng), performance.frames, model.hand)
+        target[0] = current[0]
+        pieces.append(move_to(current, target, rate_hz, spec.move_rate_deg_s, position, position, min_duration_s=0.6))
+        count += len(pieces[-1].angles)
+        pieces.append(hold(target, int(spec.pinch_hold_s * rate_hz), position))
+        spans[f"heldout_pinch_{finger}"] = (count, count + len(pieces[-1].angles))
+        count += len(pieces[-1].angles)
+        current = target
+    pinches = concatenate(pieces, rate_hz, model.hand, performance.frames)
+    return join([performance.motion, free, pinches], rate_hz), spans, performance
