@@ -305,6 +305,7 @@ def report_recording(
     truth: str | os.PathLike | None = None,
     hand: HandSide | str | None = None,
     robot: str | None = "auto",
+    n_poses: int = 4,
     model_loader=None,
 ) -> list[PictureSet]:
     """Draw every hand of an MCAP recording into ``out_dir`` and write ``out_dir/report.md``.
@@ -315,7 +316,7 @@ def report_recording(
         profiles: Profiles that override those stored in the recording, by hand.
         truth: Ground-truth ``.npz``; default ``<recording>.truth.npz`` when it exists.
         hand: Only this hand.
-        robot: As in ``write_pictures``.
+        robot, n_poses: As in ``write_pictures``.
         model_loader: ``hand → HandModelData`` (default ``load_hand_model``).
 
     Raises:
@@ -354,7 +355,7 @@ def report_recording(
             true_poses = track.match(np.array([f.frame_time_ns for f in calibrated], dtype=np.int64))
             true_betas = track.betas
         take = HandTake(chosen[side], calibrated, true_poses, true_betas)
-        pics = write_pictures(take, model, out, robot)
+        pics = write_pictures(take, model, out, robot, n_poses)
         if track is not None and track.hand not in (None, side):
             pics.notes.append(f"the ground truth {truth_path.name} is of the {track.hand.value} hand")
         elif track is not None and not np.isfinite(true_poses).all(axis=(1, 2)).any():

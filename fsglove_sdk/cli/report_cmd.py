@@ -21,6 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--truth", type=Path, default=None,
                    help="ground-truth .npz (host_time_ns, pose[, betas]); default: <recording>.truth.npz if present")  # fmt: skip
     p.add_argument("--hand", choices=("right", "left"), default=None, help="only this hand")
+    p.add_argument("--poses", type=int, default=4, help="poses in the mesh picture (default 4)")
     p.add_argument("--no-robot", action="store_true", help="skip the retargeted robot hand picture")
     p.set_defaults(func=run)
 
@@ -30,10 +31,12 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.cli.main import CliError
     from fsglove_sdk.report import ReportError, report_recording
 
+    if args.poses < 1:
+        raise CliError(f"--poses must be at least 1, got {args.poses}")
     out = args.out or args.recording.with_name(args.recording.stem + "_report")
     try:
         profiles = [load_profile(p) for p in args.profile]
-        sets = report_recording(args.recording, out, profiles, args.truth, args.hand, None if args.no_robot else "auto")
+        sets = report_recording(args.recording, out, profiles, args.truth, args.hand, None if args.no_robot else "auto", args.poses)
     except ImportError:
         raise CliError("reading recordings needs the fsglove-exporters plugin (pip install fsglove-exporters)") from None
     except (ReportError, ProfileError) as exc:
