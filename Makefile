@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) --upgrade pip
 	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e '.[pc,dev]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget
+	$(PIP_INSTALL) -e '.[pc,dev,viewer]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -22,7 +22,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# The browser test drives the Debian chromium package (never a downloaded browser).
 test-slow: $(STAMP)
+	test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 	$(PY) -m pytest -q -m slow
 
 bench: $(STAMP)

@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.retarget_cmd",
     "fsglove_sdk.cli.trackers_cmd",
     "fsglove_sdk.cli.demo_cmd",
+    "fsglove_sdk.cli.view_cmd",
     "fsglove_sdk.cli.report_cmd",
 )
 
