@@ -111,6 +111,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _listening(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
 def _hand_local(pose: np.ndarray) -> np.ndarray:
     """The pose with the wrist at identity: hand-frame comparisons are free of the world gauge."""
     local = np.array(pose, dtype=float)
@@ -153,8 +158,12 @@ class _HandRun:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
-        self._client = GrpcGloveSource(f"127.0.0.1:{port}")
         deadline = time.monotonic() + 30.0
+        while not _listening(port):
+            if self._server.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"fsglove serve did not start: {self._server.stderr.read().decode(errors='replace')[-500:]}")
+            time.sleep(0.05)
+        self._client = GrpcGloveSource(f"127.0.0.1:{port}")
         while not all(h.connected for h in self._client.health()):
             if self._server.poll() is not None:
                 raise RuntimeError(f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")

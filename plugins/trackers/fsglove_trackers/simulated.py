@@ -154,11 +154,19 @@ class SimulatedTracker(Tracker):
                 yield t0 + int(motion.times_ns[i]), R[i], self.wrist_rest_m + motion.wrist_position[i]
             self.finished.set()
             return
+        # A tick's host write time is late whenever the glove's writer thread was; the instant the
+        # pose belongs to is the tick's place on the glove's schedule: the earliest write seen so
+        # far, minus its index, fixes that schedule.
         seen = 0
+        period_ns = round(1e9 / self.truth.rate_hz)
+        schedule_ns: int | None = None
         while not self._stop.is_set():
             records = self.truth.frames()
             for record in records[seen:]:
-                yield record.host_time_ns, record.model_R_link[0], self.wrist_rest_m + record.wrist_position
+                start = int(record.host_time_ns) - int(record.frame_index) * period_ns
+                schedule_ns = start if schedule_ns is None else min(schedule_ns, start)
+                due = schedule_ns + int(record.frame_index) * period_ns
+                yield due, record.model_R_link[0], self.wrist_rest_m + record.wrist_position
             seen = len(records)
             self._stop.wait(0.0005)
 
