@@ -15,11 +15,14 @@ Run: ``python benchmarks/bench_calibration.py [--subjects 20] [--seconds 60] [--
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
+from functools import partial
 
 import numpy as np
 import torch
 
+from fsglove_sdk.calibration.online import OnlineRefinerOptions
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.sim.calibration_study import METHODS, calibrate_method, evaluate, simulate_subject, with_stretch
 
@@ -32,48 +35,55 @@ def _mean(values) -> float:
     return float(np.mean(np.concatenate([np.ravel(v) for v in values])))
 
 
+def run_subject(seed: int, seconds: float, eval_every: int, stretch: float) -> dict:
+    """Every table's numbers for one subject."""
+    torch.set_num_threads(1)
+    model = load_hand_model("right")
+    subject = simulate_subject(model, seed, 2.0, seconds)
+    out: dict = {"main": {}, "refused": {}, "sigma": {0.0: {}, 4.0: {}}, "stretch": {}, "refine_us": []}
+    ours = None
+    for method in METHODS:
+        result = calibrate_method(subject, model, method)
+        out["refused"][method] = result.refused
+        out["main"][method] = dict(evaluate(subject, model, result.profile, eval_every), ms=result.compute_ms)
+        if method == "ours":
+            ours = result.profile
+    stretched = with_stretch(subject, model, stretch)
+    for name, subj, refine in (("calibrated", stretched, False), ("calibrated + online", stretched, True),
+                               ("no stretch", subject, False), ("no stretch + online", subject, True)):  # fmt: skip
+        t = time.perf_counter()
+        out["stretch"][name] = evaluate(subj, model, ours, shape_metrics=False, refine=refine)["joint_deg"]
+        if refine:
+            out["refine_us"].append((time.perf_counter() - t) / len(subj.free) * 1e6)
+    for sigma in out["sigma"]:
+        other = simulate_subject(model, seed, sigma, seconds, held_out_pinches=False)
+        for method in METHODS:
+            if method != "beta = 0":
+                result = calibrate_method(other, model, method, solve_shape=False)
+                out["sigma"][sigma][method] = evaluate(other, model, result.profile, shape_metrics=False)["joint_deg"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--subjects", type=int, default=20)
     parser.add_argument("--seconds", type=float, default=60.0, help="free motion after calibration, s")
     parser.add_argument("--eval-every", type=int, default=5, help="mesh metrics on every n-th frame")
     parser.add_argument("--stretch", type=float, default=3.0, help="glove stretch of the stretched run, deg/min")
+    parser.add_argument("--jobs", type=int, default=2, help="subjects simulated in parallel")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    model = load_hand_model("right")
     start = time.perf_counter()
-    main_rows = {m: {k: [] for k in ("joint_deg", "tip_mm", "pinch_mm", "mesh_mm", "shape_mm", "ms")} for m in METHODS}
-    refused = {m: 0 for m in METHODS}
-    sigma_rows = {s: {m: [] for m in METHODS if m != "beta = 0"} for s in (0.0, 4.0)}
-    stretch_rows = {k: [] for k in ("calibrated", "calibrated + online", "no stretch", "no stretch + online")}
-    refine_us = []
-    corrections = []
-    for seed in range(args.subjects):
-        subject = simulate_subject(model, seed, 2.0, args.seconds)
-        ours = None
-        for method in METHODS:
-            result = calibrate_method(subject, model, method)
-            refused[method] += result.refused
-            errors = evaluate(subject, model, result.profile, args.eval_every)
-            for key, value in errors.items():
-                main_rows[method][key].append(value)
-            main_rows[method]["ms"].append(result.compute_ms)
-            if method == "ours":
-                ours = result.profile
-        stretched = with_stretch(subject, model, args.stretch)
-        for name, subj, refine in (("calibrated", stretched, False), ("calibrated + online", stretched, True),
-                                   ("no stretch", subject, False), ("no stretch + online", subject, True)):  # fmt: skip
-            t = time.perf_counter()
-            errors = evaluate(subj, model, ours, shape_metrics=False, refine=refine)
-            if refine:
-                refine_us.append((time.perf_counter() - t) / len(subj.free) * 1e6)
-            stretch_rows[name].append(errors["joint_deg"])
-        for sigma in sigma_rows:
-            other = simulate_subject(model, seed, sigma, args.seconds, held_out_pinches=False)
-            for method in sigma_rows[sigma]:
-                result = calibrate_method(other, model, method, solve_shape=False)
-                sigma_rows[sigma][method].append(evaluate(other, model, result.profile, shape_metrics=False)["joint_deg"])
-        print(f"subject {seed + 1}/{args.subjects} done, {time.perf_counter() - start:.0f} s", flush=True)
+    work = partial(run_subject, seconds=args.seconds, eval_every=args.eval_every, stretch=args.stretch)
+    results = []
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        for r in pool.imap(work, range(args.subjects)):
+            results.append(r)
+            print(f"subject {len(results)}/{args.subjects} done, {time.perf_counter() - start:.0f} s", flush=True)
+    main_rows = {m: {k: [r["main"][m][k] for r in results] for k in results[0]["main"][m]} for m in METHODS}
+    refused = {m: sum(r["refused"][m] for r in results) for m in METHODS}
+    sigma_rows = {s: {m: [r["sigma"][s][m] for r in results] for m in results[0]["sigma"][s]} for s in (0.0, 4.0)}
+    stretch_rows = {k: [r["stretch"][k] for r in results] for k in results[0]["stretch"]}
+    refine_us = [u for r in results for u in r["refine_us"]]
 
     n = args.subjects
     print()
@@ -91,7 +101,8 @@ def main() -> None:
     print("mesh tracked: estimated pose and shape vs the true mesh, wrist-relative, mean over vertices; "
           "mesh same pose: estimated shape in the true pose (shape error alone); every "
           f"{args.eval_every}th frame. Pose baselines use the same shape solver (pinches + ruler). "
-          "refused: rejected by the default refusal checks (baselines are kept anyway for the table).")  # fmt: skip
+          "refused: rejected by the default refusal checks (baselines are kept anyway for the table). "
+          "oracle: the true A_i, C_i and β (the IMUs' constant bias is not in it).")  # fmt: skip
     print()
     print("## Joint-angle error (deg, mean / p95) against finger imprecision σ in the reference holds (simulated)")
     print()
@@ -109,8 +120,10 @@ def main() -> None:
         third = [e[-len(e) // 3 :] for e in errs]
         print(f"| {name} | {_mean(errs):.2f} | {_p95(errs):.2f} | {_mean(third):.2f} |")
     print()
+    options = OnlineRefinerOptions()
     print(f"online refinement: {np.mean(refine_us):.0f} µs/frame on average (observe + batched pose; "
-          f"an update every {160 * 5} frames). Total run {time.perf_counter() - start:.0f} s.")
+          f"an update every {options.window * options.stride} frames). Total run {time.perf_counter() - start:.0f} s, "
+          f"{args.jobs} jobs.")
 
 
 if __name__ == "__main__":
