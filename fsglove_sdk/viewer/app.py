@@ -8,6 +8,7 @@ robot, panels.
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -21,6 +22,13 @@ from fsglove_sdk.stream_stats import StreamStats
 from fsglove_sdk.viewer.hand_geometry import bone_segments, imu_axes, joint_frames
 from fsglove_sdk.viewer.health import health_markdown, health_rows
 from fsglove_sdk.viewer.state import ViewerMode, ViewerState
+
+
+def free_port(host: str) -> int:
+    """A TCP port on ``host`` that nothing listens on right now."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
 
 
 class ViewerApp:
@@ -79,7 +87,8 @@ class ViewerApp:
 
         from fsglove_sdk.viewer.scene import ViewerScene
 
-        self._server = viser.ViserServer(host=self.host, port=self.port, verbose=False)
+        # viser takes the next port up when one is taken; port 0 means any free one.
+        self._server = viser.ViserServer(host=self.host, port=self.port or free_port(self.host), verbose=False)
         hand = self.state.profile.hand if self.state.profile is not None else None
         if hand is None:
             hand = self._first_frame_hand()
