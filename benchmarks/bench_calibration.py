@@ -22,8 +22,10 @@ from functools import partial
 import numpy as np
 import torch
 
-from fsglove_sdk.calibration.online import OnlineRefinerOptions
+from fsglove_sdk.calibration.online import OnlineRefiner, OnlineRefinerOptions
 from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand.anatomy import model_joint_frames
+from fsglove_sdk.rotations import quat_to_matrix
 from fsglove_sdk.sim.calibration_study import METHODS, calibrate_method, evaluate, simulate_subject, with_stretch
 
 
@@ -33,6 +35,18 @@ def _p95(values) -> float:
 
 def _mean(values) -> float:
     return float(np.mean(np.concatenate([np.ravel(v) for v in values])))
+
+
+def _time_refiner(subject, model, profile) -> tuple[float, float]:
+    """Mean ``observe`` cost per frame, µs, and the longest single call (an update), ms."""
+    refiner = OnlineRefiner(profile.link_R_imu, model_joint_frames(model), model.hand)
+    model_R_imu = profile.model_R_imuworld @ quat_to_matrix(subject.free_quats)
+    calls = np.empty(len(model_R_imu))
+    for i, (t_ns, R) in enumerate(zip(subject.free_times_ns, model_R_imu)):
+        t = time.perf_counter()
+        refiner.observe(int(t_ns), R)
+        calls[i] = time.perf_counter() - t
+    return float(calls.mean() * 1e6), float(calls.max() * 1e3)
 
 
 def run_subject(seed: int, seconds: float, eval_every: int, stretch: float) -> dict:
@@ -51,10 +65,8 @@ def run_subject(seed: int, seconds: float, eval_every: int, stretch: float) -> d
     stretched = with_stretch(subject, model, stretch)
     for name, subj, refine in (("calibrated", stretched, False), ("calibrated + online", stretched, True),
                                ("no stretch", subject, False), ("no stretch + online", subject, True)):  # fmt: skip
-        t = time.perf_counter()
         out["stretch"][name] = evaluate(subj, model, ours, shape_metrics=False, refine=refine)["joint_deg"]
-        if refine:
-            out["refine_us"].append((time.perf_counter() - t) / len(subj.free) * 1e6)
+    out["refine_us"] = _time_refiner(stretched, model, ours)
     for sigma in out["sigma"]:
         other = simulate_subject(model, seed, sigma, seconds, held_out_pinches=False)
         for method in METHODS:
@@ -83,7 +95,7 @@ def main() -> None:
     refused = {m: sum(r["refused"][m] for r in results) for m in METHODS}
     sigma_rows = {s: {m: [r["sigma"][s][m] for r in results] for m in results[0]["sigma"][s]} for s in (0.0, 4.0)}
     stretch_rows = {k: [r["stretch"][k] for r in results] for k in results[0]["stretch"]}
-    refine_us = [u for r in results for u in r["refine_us"]]
+    refine_us = np.array([r["refine_us"] for r in results])
 
     n = args.subjects
     print()
@@ -121,9 +133,9 @@ def main() -> None:
         print(f"| {name} | {_mean(errs):.2f} | {_p95(errs):.2f} | {_mean(third):.2f} |")
     print()
     options = OnlineRefinerOptions()
-    print(f"online refinement: {np.mean(refine_us):.0f} µs/frame on average (observe + batched pose; "
-          f"an update every {options.window * options.stride} frames). Total run {time.perf_counter() - start:.0f} s, "
-          f"{args.jobs} jobs.")
+    print(f"online refinement: {refine_us[:, 0].mean():.0f} µs/frame on average (OnlineRefiner.observe); "
+          f"an update every {options.window * options.stride} frames takes up to {refine_us[:, 1].max():.0f} ms. "
+          f"Total run {time.perf_counter() - start:.0f} s, {args.jobs} jobs.")
 
 
 if __name__ == "__main__":
