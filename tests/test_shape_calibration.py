@@ -6,8 +6,10 @@ import torch
 
 from fsglove_sdk.calibration.shape import ShapeOptions, solve_shape
 from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand.anatomy import anatomical_to_pose, model_joint_frames, pose_to_anatomical
 from fsglove_sdk.hand.layer import HandLayer
 from fsglove_sdk.hand.measurements import HandMeasurements, measure_hand
+from fsglove_sdk.hand.model_data import FINGER_JOINTS
 from fsglove_sdk.metrics import pinch_distance
 from fsglove_sdk.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from fsglove_sdk.sim.pinch import pinch_pose
@@ -54,9 +56,10 @@ def held_out_gap_mm(model, layer, betas, poses):
     return np.array([pinch_distance(v[i], groups["pulp_thumb"], groups[f"pulp_{f}"]) for i, f in enumerate(FINGERS)]) * 1e3
 
 
-def test_cohort_accuracy(model, layer):
+def cohort_errors(model, layer, seeds):
+    """Held-out pinch gaps (mm, both fits) and rest-mesh errors (m: fit with ruler, β = 0) per subject."""
     gaps, mesh_fit, mesh_zero = [], [], []
-    for seed in (11, 12, 13):
+    for seed in seeds:
         betas, measured, held_out, ruler = subject(model, seed)
         pinches_only = solve_shape(model, measured, FINGERS)
         with_ruler = solve_shape(model, measured, FINGERS, ruler)
@@ -66,33 +69,72 @@ def test_cohort_accuracy(model, layer):
         mesh_fit.append(np.linalg.norm(rest_vertices(layer, with_ruler.betas) - truth, axis=1).mean())
         mesh_zero.append(np.linalg.norm(rest_vertices(layer, np.zeros(model.num_betas)) - truth, axis=1).mean())
         assert np.all(with_ruler.gap_after_mm <= with_ruler.gap_before_mm + 0.5)
+    return np.array(gaps), np.array(mesh_fit), np.array(mesh_zero)
+
+
+def test_cohort_accuracy(model, layer):
+    gaps, mesh_fit, mesh_zero = cohort_errors(model, layer, (11, 12, 13))
     assert np.mean(gaps) <= 8.0
     # Length and breadth pin down the dominant size modes; the open model's other modes stay at the prior.
     assert np.mean(mesh_fit) <= 0.8 * np.mean(mesh_zero)
 
 
-def test_never_worse_than_zero(model):
-    # A β = 0 subject measured perfectly: β = 0 already explains everything.
+@pytest.mark.slow
+def test_cohort_accuracy_full(model, layer):
+    gaps, mesh_fit, mesh_zero = cohort_errors(model, layer, range(100, 112))
+    assert np.mean(gaps) <= 8.0
+    assert np.mean(mesh_fit) <= 0.65 * np.mean(mesh_zero)
+
+
+def test_beta_zero_subject_stays_near_zero(model, layer):
+    # A mean-shape subject measured perfectly: the fit must not invent a shape.
     _, measured, _, ruler = subject(model, 21, sigma=0.0, betas=np.zeros(model.num_betas))
-    perfect = solve_shape(model, measured, FINGERS, ruler)
-    # Contradictory evidence: a ruler reading 4 cm longer and 1 cm narrower than the pinching hand.
-    _, measured2, _, ruler2 = subject(model, 22)
-    wrong = HandMeasurements(ruler2.length_m + 0.04, ruler2.breadth_m - 0.01)
-    contradicted = solve_shape(model, measured2, FINGERS, wrong)
-    for result in (perfect, contradicted):
-        assert result.evidence_cost <= result.evidence_cost_at_zero
-        if result.used_fallback:
-            assert np.all(result.betas == 0.0)
+    result = solve_shape(model, measured, FINGERS, ruler)
+    zero = rest_vertices(layer, np.zeros(model.num_betas))
+    assert np.linalg.norm(rest_vertices(layer, result.betas) - zero, axis=1).mean() <= 1.0e-3
+    assert np.all(result.gap_after_mm <= 1.0)
 
 
-def test_fallback_returns_zero_shape(model):
-    _, measured, _, ruler = subject(model, 23)
-    # One iteration cannot reach a better fit than the converged β = 0 reference.
-    result = solve_shape(model, measured, FINGERS, HandMeasurements(ruler.length_m + 0.05), options=ShapeOptions(max_iterations=1))
-    if result.used_fallback:
-        assert np.all(result.betas == 0.0) and result.evidence_cost == result.evidence_cost_at_zero
-    else:
-        assert result.evidence_cost <= result.evidence_cost_at_zero
+def test_fallback_fires_and_returns_zero_shape(model):
+    # Every moving thumb / finger joint twisted 8° past its ±5° limit, and one iteration
+    # per fit: the β = 0 fit barely starts, the joint fit's one step pulls the joints
+    # back into their limits at the contacts' expense, so it explains the evidence
+    # worse than β = 0 and must be discarded.
+    rng = np.random.default_rng(5)
+    truth = np.stack([pinch_pose(model, np.zeros(model.num_betas), f, rng) for f in FINGERS])
+    frames = model_joint_frames(model)
+    angles = pose_to_anatomical(truth, frames, model.hand)
+    for p, finger in enumerate(FINGERS):
+        for j in FINGER_JOINTS[finger][1:] + FINGER_JOINTS["thumb"][1:]:
+            angles[p, j, 0] += np.deg2rad(8.0)
+    twisted = anatomical_to_pose(angles, frames, model.hand)
+    result = solve_shape(model, twisted, FINGERS, measure_hand(model, np.zeros(model.num_betas)), options=ShapeOptions(max_iterations=1))
+    assert result.used_fallback
+    assert np.all(result.betas == 0.0)
+    assert result.evidence_cost == result.evidence_cost_at_zero
+    # The β = 0 fit's own corrections come back with it.
+    assert np.abs(result.pose_corrections).max() > 0.0
+
+
+def test_joint_fit_returned_when_better(model, layer):
+    betas = np.zeros(model.num_betas)
+    betas[:3] = (2.0, -1.5, 1.0)
+    true_betas, measured, _, ruler = subject(model, 41, betas=betas)
+    result = solve_shape(model, measured, FINGERS, ruler)
+    assert not result.used_fallback
+    assert result.evidence_cost < 0.5 * result.evidence_cost_at_zero
+    truth = rest_vertices(layer, true_betas)
+    fit_err = np.linalg.norm(rest_vertices(layer, result.betas) - truth, axis=1).mean()
+    zero_err = np.linalg.norm(rest_vertices(layer, np.zeros(model.num_betas)) - truth, axis=1).mean()
+    assert fit_err <= 0.6 * zero_err
+
+
+def test_non_finite_evidence_falls_back(model):
+    _, measured, _, ruler = subject(model, 24)
+    # A ruler σ so small that the squared residual overflows: unusable evidence, β = 0.
+    absurd_sigma = HandMeasurements(ruler.length_m + 0.01, length_sigma_m=1e-200)
+    result = solve_shape(model, measured, FINGERS, absurd_sigma)
+    assert result.used_fallback and np.all(result.betas == 0.0)
 
 
 def test_deterministic_and_bounded(model):

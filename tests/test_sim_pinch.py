@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from fsglove_sdk.hand import load_hand_model
-from fsglove_sdk.hand.anatomy import JOINT_LIMITS, pose_to_anatomical
+from fsglove_sdk.hand.anatomy import JOINT_LIMITS, model_joint_frames, pose_to_anatomical
 from fsglove_sdk.hand.layer import HandLayer
 from fsglove_sdk.metrics import pinch_distance
-from fsglove_sdk.sim.pinch import pinch_pose, subject_frames
+from fsglove_sdk.sim.pinch import pinch_pose
 
 FINGERS = ("index", "middle", "ring", "little")
 
@@ -33,7 +33,7 @@ def test_pulps_touch_without_passing_through(model, finger):
     assert pinch_distance(v, a, b) <= 1e-3
     # Pads that met from outside keep their centres apart; pads pushed through each other do not.
     assert np.linalg.norm(v[a].mean(0) - v[b].mean(0)) >= 4e-3
-    angles = pose_to_anatomical(pose, subject_frames(model), model.hand)
+    angles = pose_to_anatomical(pose, model_joint_frames(model), model.hand)
     tol = 1e-6
     assert np.all(angles[1:] >= JOINT_LIMITS[1:, :, 0] - tol) and np.all(angles[1:] <= JOINT_LIMITS[1:, :, 1] + tol)
 

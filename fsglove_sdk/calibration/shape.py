@@ -2,20 +2,31 @@
 
 Energy (all terms dimensionless, torch float64):
 
-- contacts: Σ_c (d_c / σ_c)², ``d_c`` the smooth closest approach of the two
-  vertex groups of contact ``c`` (``fsglove_sdk.hand.pad_contact``) in the
-  glove-measured pose corrected by ``δθ``, with shape β;
+- contacts: Σ_c ||o_c||² / σ_c², ``o_c`` the soft closest-pair offset of the two
+  vertex groups of contact ``c`` (``fsglove_sdk.hand.pad_contact.soft_closest_offset``;
+  zero where they touch, smooth through contact) in the glove-measured pose
+  corrected by ``δθ``, with shape β;
 - ruler: ((L(β) − L_meas)/σ_L)² + ((B(β) − B_meas)/σ_B)² (``fsglove_sdk.hand.measurements``);
 - shape prior ||β||² (β ~ N(0, I));
 - pose-correction prior Σ ||δθ||² / σ_θ², σ_θ the glove's expected per-axis joint error;
 - joint limits: squared excess of the corrected anatomical angles over ``JOINT_LIMITS`` / σ_lim².
 
-``δθ`` right-multiplies each finger joint's measured rotation (``parent_R_child ·
-exp(δθ)``; the wrist is left alone: no contact depends on it). Bounds hold by
-construction: β = b·tanh(u/b), δθ = m·tanh(u/m). The "evidence" is the contact
-and ruler terms. The solver first fits δθ alone at β = 0 (the reference), then
-β and δθ jointly from there (β starts at 0, so the run is deterministic); if the
-joint fit explains the evidence worse than the reference, β = 0 is returned.
+``δθ`` right-multiplies the measured rotation (``parent_R_child · exp(δθ)``) of
+the joints that move a contact's patches (for a pinch: the thumb's three joints
+and the pinching finger's three; the wrist is left alone, no contact depends on
+it); the other joints stay as measured, so their prior and limit terms are
+constants and are left out. Bounds hold by construction: β = b·tanh(u/b),
+δθ = m·tanh(u/m). The "evidence" is the contact and ruler terms.
+
+Everything is one residual vector (the square roots of the terms above),
+minimised by Levenberg–Marquardt (``fsglove_sdk.calibration.least_squares``)
+with a Jacobian from one backward pass per block (the residuals' sparsity: each
+contact sees β and its own pose's δθ, each limit one joint); the contact
+patches are posed by ``PatchKinematics`` (only their vertices, all pinches in
+one batch). The solver
+first fits δθ alone at β = 0 (the reference), then β and δθ jointly from there
+(β starts at 0, so the run is deterministic); if the joint fit explains the
+evidence worse than the reference, β = 0 is returned with the reference's δθ.
 """
 
 from __future__ import annotations
@@ -36,20 +47,23 @@ class ShapeOptions:
     """Weights, bounds and solver budget of ``solve_shape``.
 
     Attributes:
-        contact_sigma_m: Contact residual scale, m.
-        pose_sigma_rad: Expected glove error per joint axis, rad.
+        contact_sigma_m: Contact residual scale, m: what the patch model cannot
+            resolve (mesh vertex spacing on the pulps ≈ 2 mm, pad compression).
+        pose_sigma_rad: Expected calibrated-glove error per joint axis, rad (the simulator's σ = 2°).
         limit_sigma_rad: Scale of the joint-limit excess, rad.
         beta_bound: |β| ≤ this.
         correction_bound_rad: |δθ| per axis ≤ this, rad.
-        max_iterations: L-BFGS iterations of each of the two fits.
+        max_iterations: Levenberg–Marquardt iterations (Jacobians) of each of the two fits.
+        relative_tolerance: A fit stops once a step lowers its cost by less than this fraction.
     """
 
-    contact_sigma_m: float = 1e-3
-    pose_sigma_rad: float = float(np.deg2rad(2.5))
+    contact_sigma_m: float = 3e-3
+    pose_sigma_rad: float = float(np.deg2rad(2.0))
     limit_sigma_rad: float = float(np.deg2rad(1.0))
     beta_bound: float = 3.0
     correction_bound_rad: float = float(np.deg2rad(10.0))
-    max_iterations: int = 40
+    max_iterations: int = 12
+    relative_tolerance: float = 1e-4
 
 
 @dataclass(frozen=True)
@@ -58,12 +72,12 @@ class ShapeResult:
 
     Attributes:
         betas: ``(S,)`` shape.
-        pose_corrections: ``(P, 16, 3)`` axis-angle δθ per contact pose (wrist row zero), rad.
+        pose_corrections: ``(P, 16, 3)`` axis-angle δθ per contact pose (zero on joints that move no contact patch), rad.
         evidence_cost: Contact + ruler terms at the returned solution.
         evidence_cost_at_zero: The same at β = 0 with its own best δθ.
         gap_before_mm: ``(P,)`` closest-vertex gap of each contact, measured pose, β = 0, mm.
         gap_after_mm: ``(P,)`` the same with the returned β and δθ, mm.
-        iterations: L-BFGS function evaluations, both fits together.
+        iterations: Levenberg–Marquardt iterations (Jacobians), both fits together.
         used_fallback: True when the joint fit was worse than β = 0 and β = 0 was returned.
         seconds: Wall time of the solve, s.
     """
@@ -89,6 +103,16 @@ def _check_poses(poses: np.ndarray, what: str) -> np.ndarray:
     return poses
 
 
+def _moving_joints(model: HandModelData, group: np.ndarray) -> set[int]:
+    """Joints (wrist excluded) whose rotation moves any vertex of ``group``: skinning joints and their ancestors."""
+    out: set[int] = set()
+    for j in np.flatnonzero(model.weights[group].sum(axis=0) > 0):
+        while j > 0:
+            out.add(int(j))
+            j = int(model.parents[j])
+    return out
+
+
 def solve_shape(
     model: HandModelData,
     pinch_poses: np.ndarray,
@@ -109,15 +133,15 @@ def solve_shape(
     """
     import torch
 
-    from fsglove_sdk.hand.anatomy import JOINT_LIMITS, soft_limit_penalty
-    from fsglove_sdk.hand.anatomy_torch import rotations_to_anatomical
-    from fsglove_sdk.hand.layer import HandLayer, axis_angle_to_matrix
-    from fsglove_sdk.hand.pad_contact import soft_min_distance
-    from fsglove_sdk.hand.submodel import sub_model
-    from fsglove_sdk.metrics import pinch_distance
-    from fsglove_sdk.sim.pinch import subject_frames
+    from fsglove_sdk.calibration.least_squares import levenberg_marquardt
+    from fsglove_sdk.hand.anatomy import JOINT_LIMITS, model_joint_frames
+    from fsglove_sdk.hand.anatomy_torch import matrix_to_euler_zyx
+    from fsglove_sdk.hand.layer import axis_angle_to_matrix
+    from fsglove_sdk.hand.pad_contact import PAD_OFFSET_M, soft_closest_offset
+    from fsglove_sdk.hand.patch_kinematics import PatchKinematics
 
     started = time.perf_counter()
+    f64 = torch.float64
     poses = _check_poses(pinch_poses, "pinch_poses")
     fingers = list(pinch_fingers)
     if len(fingers) != poses.shape[0]:
@@ -131,91 +155,209 @@ def solve_shape(
     names = sorted({g for c in contacts for g in (c.group_a, c.group_b)})
     check_groups(model, names)
     S = model.num_betas
-    ids = np.concatenate([model.vertex_groups[g] for g in names]) if names else np.zeros(0, dtype=np.int64)
-    sub = sub_model(model, ids)
-    layer = HandLayer(sub.data, dtype=torch.float64)
-    pairs = [(torch.as_tensor(sub.groups[c.group_a]), torch.as_tensor(sub.groups[c.group_b])) for c in contacts]
-    frames = subject_frames(model)
-    mmap = measurement_map(model)
     P = poses.shape[0]
-    R_meas = axis_angle_to_matrix(torch.as_tensor(poses))
-    finger_mask = torch.ones(1, NUM_JOINTS, 1, dtype=torch.float64)
-    finger_mask[:, 0] = 0.0
-    limits = JOINT_LIMITS[1:]
+    groups = {g: np.asarray(model.vertex_groups[g], dtype=np.int64) for g in names}
+    ids = np.unique(np.concatenate(list(groups.values()))) if names else np.zeros(0, dtype=np.int64)
+    kin = PatchKinematics(model, ids)
+    local = {g: np.searchsorted(ids, idx) for g, idx in groups.items()}
+
+    # Contact patches, padded to one batch; padding pairs are excluded through the soft-min offset.
+    na = max((len(groups[c.group_a]) for c in contacts), default=0)
+    nb = max((len(groups[c.group_b]) for c in contacts), default=0)
+    ia, ib = np.zeros((P, na), dtype=np.int64), np.zeros((P, nb), dtype=np.int64)
+    offset = np.zeros((P, na, nb))
+    for p, c in enumerate(contacts):
+        a, b = local[c.group_a], local[c.group_b]
+        ia[p, : len(a)], ib[p, : len(b)] = a, b
+        offset[p, len(a) :, :] = PAD_OFFSET_M
+        offset[p, :, len(b) :] = PAD_OFFSET_M
+    K = len(ids)
+    # Patch vertices of pose p are rows p·K + i of the batch's flattened vertices.
+    flat_a = torch.as_tensor(ia + K * np.arange(P)[:, None])
+    flat_b = torch.as_tensor(ib + K * np.arange(P)[:, None])
+    offset_t = torch.as_tensor(offset) if np.any(offset) else None
+
+    # Corrected joints: those that move either patch of the pose's contact.
+    sel = [(p, j) for p, c in enumerate(contacts) for j in sorted(_moving_joints(model, groups[c.group_a]) | _moving_joints(model, groups[c.group_b]))]
+    n = len(sel)
+    flat = np.array([p * NUM_JOINTS + j for p, j in sel], dtype=np.int64)
+    R_meas = axis_angle_to_matrix(torch.as_tensor(poses, dtype=f64))  # (P, 16, 3, 3)
+    R_meas_sel = R_meas.reshape(-1, 3, 3)[torch.as_tensor(flat)]
+    scatter = torch.zeros(P * NUM_JOINTS, max(n, 1), dtype=f64)
+    scatter[torch.as_tensor(flat), torch.arange(n)] = 1.0
+    scatter = scatter[:, :n]
+    joints_sel = np.array([j for _, j in sel], dtype=np.int64)
+    F = torch.as_tensor(model_joint_frames(model)[joints_sel], dtype=f64)
+    mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=f64) if model.hand.value == "left" else None
+    lo = torch.as_tensor(JOINT_LIMITS[joints_sel, :, 0])
+    hi = torch.as_tensor(JOINT_LIMITS[joints_sel, :, 1])
+    mmap = measurement_map(model)
+    length_offset = torch.as_tensor(mmap.length_offset)
+    length_basis = torch.as_tensor(mmap.length_basis[:, :S])
+    breadth_basis = torch.as_tensor(mmap.breadth_basis[:S])
+    ruler: list[tuple[str, float, float]] = []
+    if measurements is not None:
+        if measurements.length_m is not None:
+            ruler.append(("length", measurements.length_m, measurements.length_sigma_m))
+        if measurements.breadth_m is not None:
+            ruler.append(("breadth", measurements.breadth_m, measurements.breadth_sigma_m))
     bb, mb = options.beta_bound, options.correction_bound_rad
 
-    def unpack(u_beta: torch.Tensor, u_theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return bb * torch.tanh(u_beta / bb), mb * torch.tanh(u_theta / mb) * finger_mask
+    def corrected(dtheta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint rotations ``(..., P, 16, 3, 3)`` and the corrected ones ``(..., n, 3, 3)`` for δθ ``(..., n, 3)``."""
+        R_sel = R_meas_sel @ axis_angle_to_matrix(dtheta)
+        lead = dtheta.shape[:-2]
+        R = R_meas + (scatter @ (R_sel - R_meas_sel).reshape(*lead, n, 9)).reshape(*lead, P, NUM_JOINTS, 3, 3)
+        return R, R_sel
 
-    def terms(beta: torch.Tensor, dtheta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(evidence, priors) for bounded β ``(S,)`` and δθ ``(P, 16, 3)``."""
-        evidence = beta.new_zeros(())
-        priors = (beta**2).sum()
+    pose_of = torch.as_tensor([p for p, _ in sel], dtype=torch.long)
+    sel_range = torch.arange(n)
+
+    def unpack_beta(u: torch.Tensor) -> torch.Tensor:
+        return bb * torch.tanh(u / bb)
+
+    def unpack_theta(u: torch.Tensor) -> torch.Tensor:
+        return mb * torch.tanh(u / mb)
+
+    def gaps(beta: torch.Tensor, dtheta: torch.Tensor) -> torch.Tensor:
+        """Soft contact offsets ``(..., P, 3)`` for β ``(S,)`` or ``(..., P, S)`` and δθ ``(..., n, 3)``, m."""
+        R = corrected(dtheta)[0]
+        lead = R.shape[:-4]
+        verts = kin.vertices(R.reshape(-1, NUM_JOINTS, 3, 3), beta if beta.dim() == 1 else beta.reshape(-1, S))
+        verts = verts.reshape(*lead, P * K, 3)
+        return soft_closest_offset(verts[..., flat_a, :], verts[..., flat_b, :], pair_offset=offset_t)
+
+    def limit_excess(dtheta: torch.Tensor) -> torch.Tensor:
+        """``(..., n, 3)`` anatomical excess of the corrected joints over their limits, rad."""
+        R_sel = R_meas_sel @ axis_angle_to_matrix(dtheta)
+        Rm = R_sel if mirror is None else mirror[:, None] * R_sel * mirror[None, :]
+        angles = matrix_to_euler_zyx(F.transpose(-1, -2) @ Rm @ F)
+        return torch.relu(lo - angles) + torch.relu(angles - hi)
+
+    def ruler_values(beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ruler residuals ``(m,)`` and their β-gradients ``(m, S)`` (length is a norm, breadth is linear)."""
+        values, grads = [], []
+        for kind, value, sigma in ruler:
+            if kind == "length":
+                vec = length_offset + length_basis @ beta
+                norm = vec.norm()
+                values.append((norm - value) / sigma)
+                grads.append(vec @ length_basis / (norm * sigma))
+            else:
+                values.append((mmap.breadth_offset + breadth_basis @ beta - value) / sigma)
+                grads.append(breadth_basis / sigma)
+        if not ruler:
+            return beta.new_zeros(0), beta.new_zeros(0, S)
+        return torch.stack(values), torch.stack(grads)
+
+    def residuals(x: torch.Tensor) -> torch.Tensor:
+        """Stacked [contacts (3P), ruler, β prior (S), δθ prior (3n), limits (3n)] for x = [u_β (S), u_θ (3n)]."""
+        beta, dtheta = unpack_beta(x[:S]), unpack_theta(x[S:]).reshape(n, 3)
+        out = [gaps(beta, dtheta).reshape(-1) / options.contact_sigma_m] if P else []
+        out += [ruler_values(beta)[0], beta, dtheta.reshape(-1) / options.pose_sigma_rad]
+        if n:
+            out.append(limit_excess(dtheta).reshape(-1) / options.limit_sigma_rad)
+        return torch.cat(out)
+
+    def jacobian(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Jacobian ``(M, S + 3n)`` of ``residuals`` and the residuals, from one backward pass per block.
+
+        Each contact offset depends on β and its own pose's δθ only, and each limit
+        excess on one joint's δθ only. So the forward pass runs three copies of the
+        parameters (one per residual axis), copy k keeps axis k, and a single backward
+        pass of the sum gives every row.
+        """
+        x = x.detach()
+        N = S + 3 * n
+        u_b, u_t = x[:S], x[S:].reshape(n, 3)
+        axes = torch.arange(3)
+        blocks = []
         if P:
-            R = R_meas @ axis_angle_to_matrix(dtheta)
-            verts = layer(R, beta).vertices
-            for p, (ga, gb) in enumerate(pairs):
-                gap = soft_min_distance(verts[p, ga], verts[p, gb])
-                evidence = evidence + (gap / options.contact_sigma_m) ** 2
-            priors = priors + ((dtheta / options.pose_sigma_rad) ** 2).sum()
-            angles = rotations_to_anatomical(R, frames, model.hand)[:, 1:]
-            priors = priors + soft_limit_penalty(angles, limits).sum() / options.limit_sigma_rad**2
-        if measurements is not None:
-            if measurements.length_m is not None:
-                evidence = evidence + ((mmap.length(beta) - measurements.length_m) / measurements.length_sigma_m) ** 2
-            if measurements.breadth_m is not None:
-                evidence = evidence + ((mmap.breadth(beta) - measurements.breadth_m) / measurements.breadth_sigma_m) ** 2
-        return evidence, priors
+            ub = u_b.expand(3, P, S).clone().requires_grad_(True)
+            ut = u_t.expand(3, n, 3).clone().requires_grad_(True)
+            g = gaps(unpack_beta(ub), unpack_theta(ut)) / options.contact_sigma_m  # (3 copies, P, 3)
+            picked = g[axes, :, axes]  # (3, P): copy k, axis k
+            d_ub, d_ut = torch.autograd.grad(picked.sum(), [ub, ut])
+            Jg = x.new_zeros(P, 3, N)
+            Jg[:, :, :S] = d_ub.permute(1, 0, 2)
+            if n:
+                Jg[:, :, S:].view(P, 3, n, 3)[pose_of, :, sel_range] = d_ut.permute(1, 0, 2)
+            blocks.append((picked.detach().T.reshape(-1), Jg.reshape(3 * P, N)))
+        tb, tt = torch.tanh(u_b / bb), torch.tanh(u_t.reshape(-1) / mb)
+        if ruler:
+            rr, dr = ruler_values(bb * tb)
+            Jr = x.new_zeros(len(ruler), N)
+            Jr[:, :S] = dr * (1.0 - tb**2)
+            blocks.append((rr, Jr))
+        Jb = x.new_zeros(S, N)
+        Jb[:, :S] = torch.diag(1.0 - tb**2)
+        blocks.append((bb * tb, Jb))
+        Jt = x.new_zeros(3 * n, N)
+        Jt[:, S:] = torch.diag((1.0 - tt**2) / options.pose_sigma_rad)
+        blocks.append((mb * tt / options.pose_sigma_rad, Jt))
+        if n:
+            with torch.no_grad():
+                e = limit_excess(mb * tt.reshape(n, 3)) / options.limit_sigma_rad
+            Jl = x.new_zeros(n, 3, N)
+            # Inside the limits the excess and its gradient are exactly zero.
+            if bool((e > 0).any()):
+                ut = u_t.expand(3, n, 3).clone().requires_grad_(True)
+                el = limit_excess(unpack_theta(ut)) / options.limit_sigma_rad
+                (d_ut,) = torch.autograd.grad(el[axes, :, axes].sum(), [ut])
+                Jl[:, :, S:].view(n, 3, n, 3)[sel_range, :, sel_range] = d_ut.permute(1, 0, 2)
+            blocks.append((e.reshape(-1), Jl.reshape(3 * n, N)))
+        return torch.cat([J for _, J in blocks]), torch.cat([r for r, _ in blocks])
 
-    evaluations = 0
+    zero_beta = torch.zeros(S, dtype=f64)
+    iterations = 0
+    u_theta = torch.zeros(3 * n, dtype=f64)
+    if n:
+        # β held at zero: the same problem with the β columns dropped.
+        ref = levenberg_marquardt(
+            lambda u: residuals(torch.cat([zero_beta, u])),
+            u_theta,
+            options.max_iterations,
+            options.relative_tolerance,
+            jacobian=lambda u: (lambda Jr: (Jr[0][:, S:], Jr[1]))(jacobian(torch.cat([zero_beta, u]))),
+        )
+        u_theta, iterations = ref.x, ref.iterations
 
-    def fit(params: list[torch.Tensor], u_beta: torch.Tensor, u_theta: torch.Tensor) -> None:
-        nonlocal evaluations
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=options.max_iterations, line_search_fn="strong_wolfe",
-                                tolerance_grad=1e-7, tolerance_change=1e-10)  # fmt: skip
+    def evidence(beta: torch.Tensor, dtheta: torch.Tensor) -> float:
+        with torch.no_grad():
+            r = torch.cat(([gaps(beta, dtheta).reshape(-1) / options.contact_sigma_m] if P else []) + [ruler_values(beta)[0]])
+        return float(r @ r)
 
-        def closure() -> torch.Tensor:
-            nonlocal evaluations
-            evaluations += 1
-            opt.zero_grad()
-            evidence, priors = terms(*unpack(u_beta, u_theta))
-            loss = evidence + priors
-            loss.backward()
-            return loss
+    zero_theta = unpack_theta(u_theta).reshape(n, 3)
+    evidence_zero = evidence(zero_beta, zero_theta)
+    joint = levenberg_marquardt(residuals, torch.cat([zero_beta, u_theta]), options.max_iterations, options.relative_tolerance, jacobian=jacobian)
+    iterations += joint.iterations
+    beta, dtheta = unpack_beta(joint.x[:S]), unpack_theta(joint.x[S:]).reshape(n, 3)
+    fit_evidence = evidence(beta, dtheta)
+    fallback = not np.isfinite(fit_evidence) or fit_evidence > evidence_zero
+    if fallback:
+        beta, dtheta, fit_evidence = zero_beta, zero_theta, evidence_zero
 
-        opt.step(closure)
+    def gaps_mm(b: torch.Tensor, d: torch.Tensor) -> np.ndarray:
+        if not P:
+            return np.zeros(0)
+        with torch.no_grad():
+            v = kin.vertices(corrected(d)[0], b).numpy()
+        out = []
+        for p, c in enumerate(contacts):
+            a, b = v[p][local[c.group_a]], v[p][local[c.group_b]]
+            out.append(np.linalg.norm(a[:, None] - b[None], axis=-1).min() * 1e3)
+        return np.array(out)
 
-    u_beta = torch.zeros(S, dtype=torch.float64, requires_grad=True)
-    u_theta = torch.zeros(P, NUM_JOINTS, 3, dtype=torch.float64, requires_grad=True)
-    if P:
-        fit([u_theta], u_beta, u_theta)
-    with torch.no_grad():
-        zero_theta = unpack(u_beta, u_theta)[1].clone()
-        evidence_zero = float(terms(torch.zeros(S, dtype=torch.float64), zero_theta)[0])
-    fit([u_beta, u_theta] if P else [u_beta], u_beta, u_theta)
-    with torch.no_grad():
-        beta, dtheta = unpack(u_beta, u_theta)
-        evidence = float(terms(beta, dtheta)[0])
-        fallback = not np.isfinite(evidence) or evidence > evidence_zero
-        if fallback:
-            beta, dtheta, evidence = torch.zeros(S, dtype=torch.float64), zero_theta, evidence_zero
-
-        def gaps_mm(b: torch.Tensor, d: torch.Tensor) -> np.ndarray:
-            if not P:
-                return np.zeros(0)
-            verts = layer(R_meas @ axis_angle_to_matrix(d), b).vertices.numpy()
-            return np.array([pinch_distance(verts[p], ga.numpy(), gb.numpy()) * 1e3 for p, (ga, gb) in enumerate(pairs)])
-
-        before = gaps_mm(torch.zeros(S, dtype=torch.float64), torch.zeros_like(dtheta))
-        after = gaps_mm(beta, dtheta)
+    full = np.zeros((P * NUM_JOINTS, 3))
+    full[flat] = dtheta.numpy()
     return ShapeResult(
         betas=beta.numpy().copy(),
-        pose_corrections=dtheta.numpy().copy(),
-        evidence_cost=evidence,
+        pose_corrections=full.reshape(P, NUM_JOINTS, 3),
+        evidence_cost=fit_evidence,
         evidence_cost_at_zero=evidence_zero,
-        gap_before_mm=before,
-        gap_after_mm=after,
-        iterations=evaluations,
+        gap_before_mm=gaps_mm(zero_beta, torch.zeros(n, 3, dtype=f64)),
+        gap_after_mm=gaps_mm(beta, dtheta),
+        iterations=iterations,
         used_fallback=bool(fallback),
         seconds=time.perf_counter() - started,
     )

@@ -28,8 +28,8 @@ from fsglove_sdk.hand.model_data import FINGER_JOINTS, HandModelData
 BREADTH_SLAB_M = 0.008
 """Half-width, along the hand axis, of the slab around each MCP searched for breadth landmarks, m."""
 
-RULER_SIGMA_M = 0.004
-"""Typical error of a hand measured with a ruler by its owner, m."""
+RULER_SIGMA_M = 0.002
+"""Typical error of a hand length or breadth measured with a ruler by its owner (±2 mm), m."""
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ their anatomical angles are optimised, within ``JOINT_LIMITS``, until the
 smooth closest approach of the two pulp patches
 (``fsglove_sdk.hand.pad_contact``) is zero. Starting open and held near the start
 by a posture prior, the pads stop where they first meet instead of sinking in. The other fingers rest in a
-jittered relaxed curl. Torch, float64, L-BFGS; deterministic for an rng state.
+jittered relaxed curl. Torch, float64, Levenberg–Marquardt on [gap, posture]
+residuals with only the two pulp patches posed (``PatchKinematics``);
+deterministic for an rng state.
 """
 
 from __future__ import annotations
@@ -15,13 +17,12 @@ import numpy as np
 import torch
 
 from fsglove_sdk.calibration.contacts import PINCH_FINGERS, pinch_contact
-from fsglove_sdk.datamodel import HandSide
-from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, joint_frames_from_skeleton
+from fsglove_sdk.calibration.least_squares import levenberg_marquardt
+from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, model_joint_frames
 from fsglove_sdk.hand.anatomy_torch import anatomical_to_rotations
-from fsglove_sdk.hand.layer import HandLayer
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, NUM_JOINTS, HandModelData
-from fsglove_sdk.hand.pad_contact import soft_min_distance
-from fsglove_sdk.hand.submodel import sub_model
+from fsglove_sdk.hand.pad_contact import soft_closest_offset, soft_min_distance
+from fsglove_sdk.hand.patch_kinematics import PatchKinematics
 
 _D = np.deg2rad
 PINCH_START = {
@@ -39,16 +40,6 @@ GAP_SCALE_M = 1e-4
 
 POSTURE_SIGMA_RAD = _D(20.0)
 """How far the optimised angles may comfortably move from the jittered start, rad."""
-
-
-def subject_frames(model: HandModelData) -> np.ndarray:
-    """``(16, 3, 3)`` right-hand anatomical frames of ``model``'s mean shape (left models are mirrored back)."""
-    joints = model.J_regressor @ model.v_template
-    tips = model.v_template[model.tip_vertices()]
-    if model.hand is HandSide.LEFT:
-        joints = joints * np.array([-1.0, 1.0, 1.0])
-        tips = tips * np.array([-1.0, 1.0, 1.0])
-    return joint_frames_from_skeleton(joints, tips)
 
 
 def _start_angles(finger: str, rng: np.random.Generator, imprecision: float) -> np.ndarray:
@@ -88,41 +79,51 @@ def pinch_pose(
     betas = np.asarray(betas, dtype=float)
     if betas.ndim != 1 or betas.shape[0] > model.num_betas:
         raise ValueError(f"pinch_pose: betas must be (S,) with S ≤ {model.num_betas}, got shape {betas.shape}")
-    frames = subject_frames(model)
+    frames = model_joint_frames(model)
     start = _start_angles(finger, rng, imprecision)
-    sub = sub_model(model, np.concatenate([model.vertex_groups[contact.group_a], model.vertex_groups[contact.group_b]]))
-    layer = HandLayer(sub.data, dtype=torch.float64)
-    groups = {name: torch.as_tensor(idx) for name, idx in sub.groups.items()}
+    ga, gb = model.vertex_groups[contact.group_a], model.vertex_groups[contact.group_b]
+    kin = PatchKinematics(model, np.concatenate([ga, gb]))
     joints = list(FINGER_JOINTS["thumb"]) + list(FINGER_JOINTS[finger])
-    lo = torch.as_tensor(JOINT_LIMITS[joints, :, 0])
-    span = torch.as_tensor(JOINT_LIMITS[joints, :, 1] - JOINT_LIMITS[joints, :, 0])
+    lo = torch.as_tensor(JOINT_LIMITS[joints, :, 0]).reshape(-1)
+    span = torch.as_tensor(JOINT_LIMITS[joints, :, 1] - JOINT_LIMITS[joints, :, 0]).reshape(-1)
     start_t = torch.as_tensor(start)
-    z0 = (start_t[joints] - lo) / span
-    u = torch.logit(z0).clone().requires_grad_(True)
-    beta_t = torch.as_tensor(betas)[None]
+    start_sel = start_t[joints].reshape(-1)
+    # Angles of the moving joints scattered into the full (16, 3) array without in-place writes.
+    scatter = torch.zeros(NUM_JOINTS * 3, len(joints) * 3, dtype=torch.float64)
+    cols = (np.array(joints)[:, None] * 3 + np.arange(3)).reshape(-1)
+    scatter[cols, np.arange(len(cols))] = 1.0
+    keep = start_t.reshape(-1) * (1.0 - scatter.sum(1))
+    beta_t = torch.as_tensor(betas)
+    na = len(ga)
 
     def angles_of(u: torch.Tensor) -> torch.Tensor:
-        angles = start_t.clone()
-        angles[joints] = lo + span * torch.sigmoid(u)
-        return angles
+        return lo + span * torch.sigmoid(u)
 
-    def objective() -> torch.Tensor:
-        angles = angles_of(u)
-        R = anatomical_to_rotations(angles, frames, model.hand)[None]
-        verts = layer(R, beta_t).vertices[0]
-        gap = soft_min_distance(verts[groups[contact.group_a]], verts[groups[contact.group_b]])
-        posture = ((angles[joints] - start_t[joints]) / POSTURE_SIGMA_RAD) ** 2
-        return (gap / GAP_SCALE_M) ** 2 + posture.sum()
+    def gap(u: torch.Tensor) -> torch.Tensor:
+        """``(B, 4)`` [soft offset (3), soft distance] of the pads for parameters ``(B, 3J)``, in ``GAP_SCALE_M``."""
+        angles = (keep + angles_of(u) @ scatter.T).reshape(-1, NUM_JOINTS, 3)
+        verts = kin.vertices(anatomical_to_rotations(angles, frames, model.hand), beta_t)
+        a, b = verts[:, :na], verts[:, na:]
+        # The offset vector is smooth through contact (Gauss–Newton models it well); the
+        # distance then closes the last vertex spacing the offset can average away.
+        return torch.cat([soft_closest_offset(a, b), soft_min_distance(a, b)[:, None]], dim=1) / GAP_SCALE_M
 
-    opt = torch.optim.LBFGS([u], lr=1.0, max_iter=max_iterations, line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
+    def residuals(u: torch.Tensor) -> torch.Tensor:
+        return torch.cat([gap(u[None])[0], (angles_of(u) - start_sel) / POSTURE_SIGMA_RAD])
 
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = objective()
-        loss.backward()
-        return loss
+    def jacobian(u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # Four copies of the parameters, copy k keeping gap row k: one backward pass gives all four rows.
+        copies = u.detach().expand(4, -1).clone().requires_grad_(True)
+        g = gap(copies)
+        rows = torch.arange(4)
+        (dg,) = torch.autograd.grad(g[rows, rows].sum(), [copies])
+        sig = torch.sigmoid(u)
+        posture = torch.diag(span * sig * (1.0 - sig) / POSTURE_SIGMA_RAD)
+        r = torch.cat([g[rows, rows].detach(), (angles_of(u) - start_sel) / POSTURE_SIGMA_RAD])
+        return torch.cat([dg, posture]), r
 
-    opt.step(closure)
+    u0 = torch.logit((start_sel - lo) / span)
+    solution = levenberg_marquardt(residuals, u0, max_iterations, relative_tolerance=1e-6, jacobian=jacobian)
     with torch.no_grad():
-        angles = angles_of(u).numpy()
+        angles = (keep + scatter @ angles_of(solution.x)).reshape(NUM_JOINTS, 3).numpy()
     return anatomical_to_pose(angles, frames, model.hand)
