@@ -1,13 +1,16 @@
 """Shape calibration on 10 simulated subjects (β ~ N(0, I), glove pose error σ = 2° per joint axis).
 
 Prints mean / p95 of the held-out pinch gap and the rest-pose mesh error for
-β = 0, pinches only and pinches + ruler, and the compute time per solve.
+β = 0, ruler only, pinches only and pinches + ruler, the compute time per solve
+(wall and CPU, one torch thread; the first solve of the process, with its
+warm-up, is reported on its own) and the Levenberg–Marquardt iterations.
 Numbers are simulated. Run: ``python benchmarks/bench_shape.py [--subjects N]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import torch
@@ -39,11 +42,12 @@ def main() -> None:
     layer = HandLayer(model, torch.float64)
     sigma = np.deg2rad(args.sigma_deg)
     zero = np.zeros(model.num_betas)
-    rows: dict[str, dict[str, list]] = {k: {"gap": [], "mesh": [], "ms": []} for k in ("beta=0", "pinches", "pinches+ruler")}
+    rows: dict[str, dict[str, list]] = {k: {"gap": [], "mesh": [], "ms": [], "cpu": [], "it": []} for k in ("beta=0", "ruler only", "pinches", "pinches+ruler")}
 
     def rest(b: np.ndarray) -> np.ndarray:
         return layer(torch.zeros(1, 16, 3, dtype=torch.float64), torch.as_tensor(b)).vertices[0].numpy()
 
+    subjects = []
     for s in range(args.subjects):
         rng = np.random.default_rng(1000 + s)
         betas = rng.standard_normal(model.num_betas)
@@ -51,12 +55,23 @@ def main() -> None:
         held = np.stack([measured(pinch_pose(model, betas, f, rng), rng, sigma) for f in FINGERS])
         truth = measure_hand(model, betas)
         ruler = HandMeasurements(truth.length_m + rng.uniform(-2e-3, 2e-3), truth.breadth_m + rng.uniform(-2e-3, 2e-3))
+        subjects.append((betas, meas, held, ruler))
+    started = time.perf_counter()
+    solve_shape(model, subjects[0][1], FINGERS, subjects[0][3])
+    first_ms = (time.perf_counter() - started) * 1e3
+    for betas, meas, held, ruler in subjects:
         v_true = rest(betas)
         fits: dict[str, tuple[np.ndarray, float | None]] = {"beta=0": (zero, None)}
-        fits = {"beta=0": (zero, None), "pinches": None, "pinches+ruler": None}
-        for name, meas_arg in (("pinches", None), ("pinches+ruler", ruler)):
-            r = solve_shape(model, meas, FINGERS, meas_arg)
-            fits[name] = (r.betas, r.seconds * 1e3)
+        for name, poses, fingers, meas_arg in (
+            ("ruler only", np.zeros((0, 16, 3)), (), ruler),
+            ("pinches", meas, FINGERS, None),
+            ("pinches+ruler", meas, FINGERS, ruler),
+        ):
+            started, cpu = time.perf_counter(), time.process_time()
+            r = solve_shape(model, poses, fingers, meas_arg)
+            fits[name] = (r.betas, (time.perf_counter() - started) * 1e3)
+            rows[name]["it"].append(r.iterations)
+            rows[name]["cpu"].append((time.process_time() - cpu) * 1e3)
         for name, (b, ms) in fits.items():
             v = layer(torch.as_tensor(held), torch.as_tensor(b)).vertices.numpy()
             g = model.vertex_groups
@@ -65,11 +80,16 @@ def main() -> None:
             if ms is not None:
                 rows[name]["ms"].append(ms)
     print(f"shape calibration, {args.subjects} simulated subjects, pose error {args.sigma_deg:g} deg/axis (simulated)")
-    print(f"{'method':<15} {'gap mean':>9} {'gap p95':>8} {'mesh mean':>10} {'mesh p95':>9} {'ms/solve':>9}")
+    print(f"{'method':<15} {'gap mean':>9} {'gap p95':>8} {'mesh mean':>10} {'mesh p95':>9} {'ms/solve':>9} {'ms p95':>7} {'cpu ms':>7} {'iters':>6}")
     for name, r in rows.items():
-        ms = f"{np.mean(r['ms']):9.0f}" if r["ms"] else f"{'-':>9}"
+        ms = f"{np.mean(r['ms']):9.1f} {np.percentile(r['ms'], 95):7.1f} {np.mean(r['cpu']):7.1f}" if r["ms"] else f"{'-':>9} {'-':>7} {'-':>7}"
+        it = f"{np.mean(r['it']):6.1f}" if r["it"] else f"{'-':>6}"
         print(f"{name:<15} {np.mean(r['gap']):9.2f} {np.percentile(r['gap'], 95):8.2f} "
-              f"{np.mean(r['mesh']):10.2f} {np.percentile(r['mesh'], 95):9.2f} {ms}")  # fmt: skip
+              f"{np.mean(r['mesh']):10.2f} {np.percentile(r['mesh'], 95):9.2f} {ms} {it}")  # fmt: skip
+    zero_mesh = np.mean(rows["beta=0"]["mesh"])
+    for name in ("ruler only", "pinches", "pinches+ruler"):
+        print(f"mesh error vs beta=0, {name}: {1 - np.mean(rows[name]['mesh']) / zero_mesh:+.1%} lower")
+    print(f"first solve of the process (warm-up included): {first_ms:.0f} ms")
 
 
 if __name__ == "__main__":

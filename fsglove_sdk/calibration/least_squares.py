@@ -55,7 +55,7 @@ def levenberg_marquardt(
     cost = float("inf")
     iterations = evaluations = 0
     J = r = None
-    # Rejected steps only raise λ; four trials per Jacobian bounds the total work.
+    # Rejected steps only raise λ; four trials per Jacobian bound the total work.
     for _ in range(4 * max_iterations):
         if J is None:
             if iterations == max_iterations:

@@ -63,7 +63,7 @@ class ShapeOptions:
     beta_bound: float = 3.0
     correction_bound_rad: float = float(np.deg2rad(10.0))
     max_iterations: int = 12
-    relative_tolerance: float = 1e-4
+    relative_tolerance: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,7 @@ def solve_shape(
 
     from fsglove_sdk.calibration.least_squares import levenberg_marquardt
     from fsglove_sdk.hand.anatomy import JOINT_LIMITS, model_joint_frames
-    from fsglove_sdk.hand.anatomy_torch import matrix_to_euler_zyx
+    from fsglove_sdk.hand.anatomy_torch import rotations_to_anatomical
     from fsglove_sdk.hand.layer import axis_angle_to_matrix
     from fsglove_sdk.hand.pad_contact import PAD_OFFSET_M, soft_closest_offset
     from fsglove_sdk.hand.patch_kinematics import PatchKinematics
@@ -187,8 +187,7 @@ def solve_shape(
     scatter[torch.as_tensor(flat), torch.arange(n)] = 1.0
     scatter = scatter[:, :n]
     joints_sel = np.array([j for _, j in sel], dtype=np.int64)
-    F = torch.as_tensor(model_joint_frames(model)[joints_sel], dtype=f64)
-    mirror = torch.tensor([-1.0, 1.0, 1.0], dtype=f64) if model.hand.value == "left" else None
+    frames_sel = model_joint_frames(model)[joints_sel]
     lo = torch.as_tensor(JOINT_LIMITS[joints_sel, :, 0])
     hi = torch.as_tensor(JOINT_LIMITS[joints_sel, :, 1])
     mmap = measurement_map(model)
@@ -229,9 +228,7 @@ def solve_shape(
 
     def limit_excess(dtheta: torch.Tensor) -> torch.Tensor:
         """``(..., n, 3)`` anatomical excess of the corrected joints over their limits, rad."""
-        R_sel = R_meas_sel @ axis_angle_to_matrix(dtheta)
-        Rm = R_sel if mirror is None else mirror[:, None] * R_sel * mirror[None, :]
-        angles = matrix_to_euler_zyx(F.transpose(-1, -2) @ Rm @ F)
+        angles = rotations_to_anatomical(R_meas_sel @ axis_angle_to_matrix(dtheta), frames_sel, model.hand)
         return torch.relu(lo - angles) + torch.relu(angles - hi)
 
     def ruler_values(beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -11,7 +11,6 @@ import numpy as np
 import torch
 
 from fsglove_sdk.datamodel import HandSide
-from fsglove_sdk.hand.model_data import JOINT_PARENTS, NUM_JOINTS
 
 _MIRROR = torch.tensor([-1.0, 1.0, 1.0])
 
@@ -53,17 +52,12 @@ def anatomical_to_rotations(angles: torch.Tensor, frames: np.ndarray, hand: Hand
 
 
 def rotations_to_anatomical(R: torch.Tensor, frames: np.ndarray, hand: HandSide | str) -> torch.Tensor:
-    """Anatomical angles ``(..., 16, 3)`` from joint rotations ``(..., 16, 3, 3)``."""
+    """Anatomical angles ``(..., 16, 3)`` from joint rotations ``(..., 16, 3, 3)``.
+
+    ``frames``: ``(16, 3, 3)``, or any ``(..., 3, 3)`` that broadcasts against ``R``
+    (e.g. ``(n, 3, 3)`` frames of ``n`` chosen joints with their ``(n, 3, 3)`` rotations).
+    """
     if HandSide.parse(hand) is HandSide.LEFT:
         R = _mirror(R)
     F = torch.as_tensor(frames, dtype=R.dtype, device=R.device)
     return matrix_to_euler_zyx(F.transpose(-1, -2) @ R @ F)
-
-
-def link_rotations(R: torch.Tensor) -> torch.Tensor:
-    """Global ``model_R_link`` ``(..., 16, 3, 3)`` from joint rotations ``(..., 16, 3, 3)`` (``JOINT_PARENTS``)."""
-    out: list[torch.Tensor] = []
-    for j in range(NUM_JOINTS):
-        p = int(JOINT_PARENTS[j])
-        out.append(R[..., j, :, :] if p < 0 else out[p] @ R[..., j, :, :])
-    return torch.stack(out, dim=-3)
