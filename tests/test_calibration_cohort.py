@@ -55,6 +55,7 @@ def test_shared_heading_baseline_uses_one_heading(small):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_full_cohort_accuracy(model):
     rows = _cohort(model, seeds=range(20), seconds=60.0, eval_every=5)
     ours = rows["ours"]["joint_deg"]
