@@ -19,13 +19,14 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/fsglove demo
 
+# One torch/BLAS thread per process: the suite's small problems run faster that way on 2 cores.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
 # The browser test drives the Debian chromium package (never a downloaded browser).
 test-slow: $(STAMP)
 	test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
-	$(PY) -m pytest -q -m slow
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

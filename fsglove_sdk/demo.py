@@ -96,6 +96,10 @@ class HandReport:
     retarget_samples: list[tuple[HandFrame, dict[str, float]]] = field(default_factory=list)
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if np.size(values) else float("nan")
+
+
 @dataclass
 class DemoReport:
     """Both hands, and where the time went (stage → seconds)."""
@@ -103,6 +107,39 @@ class DemoReport:
     hands: dict[str, HandReport]
     out_dir: Path
     timings: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, dict[str, object]]:
+        """Plain numbers per hand (what ``summary.json`` holds)."""
+        out: dict[str, dict[str, object]] = {}
+        for name, h in self.hands.items():
+            out[name] = {
+                "ticks": h.ticks,
+                "frames_received": h.frames_received,
+                "samples_dropped": h.injected.get("dropped", 0),
+                "samples_corrupted": h.injected.get("corrupted", 0),
+                "latency_p50_ms": h.latency_ms[0],
+                "latency_p99_ms": h.latency_ms[1],
+                "calibration_ms": h.calibration.compute_ms if h.calibration else float("nan"),
+                "heading_spread_deg": h.calibration.profile.residuals.get("heading_spread_deg") if h.calibration else None,
+                "tracker_offset_ms": h.tracker_offset_ms[0],
+                "tracker_offset_confidence": h.tracker_offset_ms[1],
+                "joint_error_mean_deg": float(h.joint_error_deg.mean()) if h.joint_error_deg.size else float("nan"),
+                "joint_error_p95_deg": _percentile(h.joint_error_deg, 95),
+                "fingertip_error_mean_mm": float(h.fingertip_error_mm.mean()) if h.fingertip_error_mm.size else float("nan"),
+                "fingertip_error_p95_mm": _percentile(h.fingertip_error_mm, 95),
+                "mesh_error_mean_mm": float(h.mesh_error_mm.mean()) if h.mesh_error_mm.size else float("nan"),
+                "wrist_error_median_mm": _percentile(h.wrist_error_mm, 50),
+                "wrist_error_p95_mm": _percentile(h.wrist_error_mm, 95),
+                "heldout_pinch_mm": h.pinch_mm,
+                "leap_pinch_closed": h.robot_pinch,
+                "retarget_p50_ms": h.retarget_ms[0],
+                "retarget_p99_ms": h.retarget_ms[1],
+                "betas": [float(b) for b in h.calibration.profile.betas] if h.calibration else [],
+                "true_betas": [float(b) for b in h.true_betas],
+                "compared_frames": int(len(h.joint_error_deg)),
+                "exports": [p.name for p in h.exports],
+            }
+        return out
 
 
 def _free_port() -> int:

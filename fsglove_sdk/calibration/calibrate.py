@@ -23,6 +23,7 @@ from fsglove_sdk.hand.anatomy import model_joint_frames, pose_from_link_rotation
 from fsglove_sdk.hand.model_data import JOINT_NAMES, HandModelData
 from fsglove_sdk.mounting import nominal_link_R_imu
 from fsglove_sdk.rotations import matrix_to_quat, quat_angle, quat_to_matrix
+from fsglove_sdk.torch_threads import single_threaded_torch
 
 REFERENCE_STEPS = ("rest", "x_rotation", "y_rotation")
 
@@ -172,7 +173,8 @@ def calibrate(
         from fsglove_sdk.calibration.shape import solve_shape as _solve_shape
 
         fingers = list(pinch_poses)
-        shape = _solve_shape(model, np.stack([pinch_poses[f] for f in fingers]), fingers, measurements)
+        with single_threaded_torch():
+            shape = _solve_shape(model, np.stack([pinch_poses[f] for f in fingers]), fingers, measurements)
         betas = np.asarray(shape.betas, dtype=float)
 
     dorsal = None

@@ -32,7 +32,7 @@ def summary_rows(report) -> list[tuple[str, ...]]:
 
     row("glove ticks written / frames delivered", lambda h: f"{h.ticks} / {h.frames_received}")
     row("IMU samples dropped / corrupted (injected)", lambda h: f"{h.injected.get('dropped', 0)} / {h.injected.get('corrupted', 0)}")
-    row("serial arrival → client, p50 / p99", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
+    row("serial arrival → client, p50 / p99 (busy demo process)", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
     row("calibration compute", lambda h: f"{h.calibration.compute_ms:.0f} ms")
     row("IMU heading spread found", lambda h: f"{h.calibration.profile.residuals['heading_spread_deg']:.1f}°")
     row("tracker time offset (confidence)", lambda h: f"{h.tracker_offset_ms[0]:+.1f} ms ({h.tracker_offset_ms[1]:.2f})")
@@ -73,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     hands = tuple(h.strip() for h in args.hands.split(",") if h.strip())
     report = run_demo(Path(args.out), seed=args.seed, stream_s=stream, hands=hands, on_event=on_event)
 
+    import json
+
+    (report.out_dir / "summary.json").write_text(json.dumps({"hands": report.summary(), "timings_s": report.timings}, indent=2))
     table = Table(title="summary — simulated; accuracy against the simulator's ground truth")
     table.add_column("measure")
     for hand in report.hands:
