@@ -18,6 +18,10 @@ The applied correction follows the estimate rate-limited and bounded. A hinge
 axis is only observable while its joint bends, so a joint whose flexion range in
 a chunk is small gives no evidence, and an IMU with too little evidence keeps
 its correction unchanged.
+
+What it cannot see: a mounting rotation about a link's own bend axis only moves
+bend from one joint to the next, which no hinge prior notices (only a joint
+pushed past a limit does), so that part of a stretch stays uncorrected.
 """
 
 from __future__ import annotations
@@ -28,15 +32,23 @@ import numpy as np
 
 from fsglove_sdk.calibration.pose_solver import HINGE_JOINTS, NO_TWIST_JOINTS, PoseSolverOptions, _local_twist_spread
 from fsglove_sdk.datamodel import NUM_IMUS, HandSide
-from fsglove_sdk.hand.anatomy import BEND, JOINT_LIMITS, limit_excess
+from fsglove_sdk.hand.anatomy import JOINT_LIMITS, limit_excess
 from fsglove_sdk.hand.model_data import JOINT_PARENTS
 from fsglove_sdk.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 _JOINTS = np.arange(1, NUM_IMUS)
-_DEPTH = np.zeros(NUM_IMUS, dtype=int)
-for _j in _JOINTS:
-    _DEPTH[_j] = _DEPTH[JOINT_PARENTS[_j]] + 1
 _FD_STEP = 1e-5
+
+
+def _link_depths() -> np.ndarray:
+    """``(16,)`` distance of each link from the dorsum along ``JOINT_PARENTS``."""
+    depth = np.zeros(NUM_IMUS, dtype=int)
+    for j in _JOINTS:
+        depth[j] = depth[JOINT_PARENTS[j]] + 1
+    return depth
+
+
+_DEPTH = _link_depths()
 
 
 @dataclass(frozen=True)
