@@ -68,6 +68,7 @@ class HandReport:
         pinch_mm: Finger → estimated thumb–finger pad distance in the held-out pinches.
         robot_pinch: Finger → share of held-out pinch frames the LEAP closed.
         retarget_ms: Per-frame retargeting time, p50 and p99.
+        clock_offset_error_ms: Median |estimated server→client clock offset| (the truth is 0 on one machine).
         exports: Files written.
         sample_poses: A few (estimated, true) poses with their betas, for pictures.
         true_betas: The subject's shape.
@@ -94,6 +95,7 @@ class HandReport:
     sample_poses: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
     retarget_samples: list[tuple[HandFrame, dict[str, float]]] = field(default_factory=list)
+    clock_offset_error_ms: float = float("nan")
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
@@ -121,6 +123,7 @@ class DemoReport:
                 "latency_p99_ms": h.latency_ms[1],
                 "calibration_ms": h.calibration.compute_ms if h.calibration else float("nan"),
                 "heading_spread_deg": h.calibration.profile.residuals.get("heading_spread_deg") if h.calibration else None,
+                "clock_offset_error_ms": h.clock_offset_error_ms,
                 "tracker_offset_ms": h.tracker_offset_ms[0],
                 "tracker_offset_confidence": h.tracker_offset_ms[1],
                 "joint_error_mean_deg": float(h.joint_error_deg.mean()) if h.joint_error_deg.size else float("nan"),
@@ -268,7 +271,7 @@ class _HandRun:
         heldout = {f: self.spans[f"heldout_pinch_{f}"] for f in PINCH_FINGERS}
         pinch_mm = {f: [] for f in PINCH_FINGERS}
         robot_closed = {f: [] for f in PINCH_FINGERS}
-        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns = [], [], [], [], [], []
+        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns, clock_err = [], [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
         try:
@@ -282,7 +285,11 @@ class _HandRun:
                 exporters[0].write(frame)
                 for exporter in exporters:
                     exporter.write(hand_frame)
-                truth = self.glove.ground_truth.lookup(frame.frame_time_ns, tolerance_ns=6_000_000)
+                # Ground truth is keyed on the server's clock; the client mapped the frame onto its own
+                # with its offset estimate (the true offset is 0 here: one machine, one clock).
+                clock_offset = self._client.clock.offset_at(frame.frame_time_ns)
+                clock_err.append(clock_offset)
+                truth = self.glove.ground_truth.lookup(frame.frame_time_ns - clock_offset, tolerance_ns=6_000_000)
                 if truth is None or not hand_frame.joint_valid.all():
                     continue
                 t0 = frame.frame_time_ns if t0 is None else t0
@@ -322,6 +329,7 @@ class _HandRun:
         r.robot_pinch = {f: float(np.mean(v)) for f, v in robot_closed.items() if v and _robot_finger(f)}
         r.retarget_ms = (float(np.percentile(retarget_ns, 50)) / 1e6, float(np.percentile(retarget_ns, 99)) / 1e6) if retarget_ns else r.retarget_ms
         r.exports = [Path(e.path) for e in exporters]
+        r.clock_offset_error_ms = float(np.median(np.abs(clock_err))) / 1e6 if clock_err else float("nan")
 
     def close(self) -> None:
         """Stop everything and collect the counters. Idempotent."""

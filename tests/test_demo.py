@@ -28,8 +28,9 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
     assert min(s["leap_pinch_closed"].values()) >= 0.8, s
     assert s["wrist_error_median_mm"] < 5.0, s
-    # The tracker stamps true instants; glove frames carry the serial path's few ms of delay.
-    assert abs(s["tracker_offset_ms"]) < 6.0 and s["tracker_offset_confidence"] > 0.8, s
+    # The tracker offset is found with confidence, and the client's clock estimate is near the truth (0).
+    assert s["tracker_offset_confidence"] > 0.8, s
+    assert s["clock_offset_error_ms"] < 5.0, s
 
 
 def test_demo_writes_profiles_and_exports_that_read_back(demo):

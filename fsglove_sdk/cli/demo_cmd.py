@@ -33,6 +33,7 @@ def summary_rows(report) -> list[tuple[str, ...]]:
     row("glove ticks written / frames delivered", lambda h: f"{h.ticks} / {h.frames_received}")
     row("IMU samples dropped / corrupted (injected)", lambda h: f"{h.injected.get('dropped', 0)} / {h.injected.get('corrupted', 0)}")
     row("serial arrival → client, p50 / p99 (busy demo process)", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
+    row("client clock-offset error (true offset 0)", lambda h: f"{h.clock_offset_error_ms:.2f} ms")
     row("calibration compute", lambda h: f"{h.calibration.compute_ms:.0f} ms")
     row("IMU heading spread found", lambda h: f"{h.calibration.profile.residuals['heading_spread_deg']:.1f}°")
     row("tracker time offset (confidence)", lambda h: f"{h.tracker_offset_ms[0]:+.1f} ms ({h.tracker_offset_ms[1]:.2f})")
