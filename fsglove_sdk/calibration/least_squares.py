@@ -9,10 +9,28 @@ the cost never rises and the iteration count is bounded. Deterministic.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 import torch
+
+
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch on one intra-op thread inside the block, then restore the setting.
+
+    These problems are hundreds of tiny ops; with more threads, BLAS and OpenMP
+    hand-off per op costs far more than the op (measured 20–30× slower with two
+    threads on a busy two-core machine). The setting is process-wide, so torch
+    work in other threads runs single-threaded meanwhile (slower, never wrong).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 @dataclass(frozen=True)

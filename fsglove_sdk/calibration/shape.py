@@ -123,6 +123,8 @@ def solve_shape(
 ) -> ShapeResult:
     """Estimate β (and δθ) from pinch poses measured by the calibrated glove.
 
+    Runs torch on one thread (``least_squares.single_thread``); deterministic for its inputs.
+
     Args:
         model: Hand model (right or left).
         pinch_poses: ``(P, 16, 3)`` measured axis-angle poses, one per pinch.
@@ -131,6 +133,20 @@ def solve_shape(
         extra_contacts: More ``(pose (16, 3), Contact)`` evidence, e.g. other grasps.
         options: Weights, bounds and budget.
     """
+    from fsglove_sdk.calibration.least_squares import single_thread
+
+    with single_thread():
+        return _solve_shape(model, pinch_poses, pinch_fingers, measurements, extra_contacts, options)
+
+
+def _solve_shape(
+    model: HandModelData,
+    pinch_poses: np.ndarray,
+    pinch_fingers: Sequence[str],
+    measurements: HandMeasurements | None,
+    extra_contacts: Sequence[tuple[np.ndarray, Contact]] | None,
+    options: ShapeOptions,
+) -> ShapeResult:
     import torch
 
     from fsglove_sdk.calibration.least_squares import levenberg_marquardt

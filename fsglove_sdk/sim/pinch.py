@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from fsglove_sdk.calibration.contacts import PINCH_FINGERS, pinch_contact
-from fsglove_sdk.calibration.least_squares import levenberg_marquardt
+from fsglove_sdk.calibration.least_squares import levenberg_marquardt, single_thread
 from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, model_joint_frames
 from fsglove_sdk.hand.anatomy_torch import anatomical_to_rotations
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, NUM_JOINTS, HandModelData
@@ -123,7 +123,8 @@ def pinch_pose(
         return torch.cat([dg, posture]), r
 
     u0 = torch.logit((start_sel - lo) / span)
-    solution = levenberg_marquardt(residuals, u0, max_iterations, relative_tolerance=1e-6, jacobian=jacobian)
+    with single_thread():
+        solution = levenberg_marquardt(residuals, u0, max_iterations, relative_tolerance=1e-6, jacobian=jacobian)
     with torch.no_grad():
         angles = (keep + scatter @ angles_of(solution.x)).reshape(NUM_JOINTS, 3).numpy()
     return anatomical_to_pose(angles, frames, model.hand)
