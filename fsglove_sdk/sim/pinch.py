@@ -5,8 +5,8 @@ by the rng, so no two pinches are alike) and are then closed onto each other:
 their anatomical angles are optimised, within ``JOINT_LIMITS``, until the
 smooth closest approach of the two pulp patches
 (``fsglove_sdk.hand.pad_contact``) is zero. Starting open and held near the start
-by a posture prior, the pads stop where they first meet instead of sinking in. The other fingers rest in a
-jittered relaxed curl. Torch, float64, Levenberg–Marquardt on [gap, posture]
+by a posture prior, the pads stop where they first meet instead of sinking in.
+The other fingers rest in a jittered relaxed curl. Torch, float64, Levenberg–Marquardt on [gap, posture]
 residuals with only the two pulp patches posed (``PatchKinematics``);
 deterministic for an rng state.
 """
@@ -69,6 +69,7 @@ def pinch_pose(
         finger: ``"index"``, ``"middle"``, ``"ring"`` or ``"little"``.
         rng: Source of the posture jitter; the same state gives the same pinch.
         imprecision: σ of the jitter of every finger angle around the natural start, rad.
+        max_iterations: Levenberg–Marquardt iterations (Jacobians) at most.
 
     Returns:
         ``(16, 3)`` MANO axis-angle pose (wrist at identity) whose thumb pulp touches the finger pulp.
