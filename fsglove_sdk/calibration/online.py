@@ -75,7 +75,7 @@ class OnlineRefinerOptions:
 
     window: int = 160
     stride: int = 5
-    gn_steps: int = 2
+    gn_steps: int = 1
     hinge_sigma: float = PoseSolverOptions.hinge_sigma
     mcp_twist_sigma: float = PoseSolverOptions.mcp_twist_sigma
     limit_sigma: float = PoseSolverOptions.limit_sigma
