@@ -36,11 +36,15 @@ from fsglove_sdk.hand_stream import HandFrame, HandTracker
 from fsglove_sdk.metrics import joint_angle_error, pinch_distance
 from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_TRACKERS
 from fsglove_sdk.registry import load
+from fsglove_sdk.report import HandTake, write_pictures
 from fsglove_sdk.rotations import axis_angle_to_matrix
 from fsglove_sdk.sim.calibration_user import PINCH_FINGERS, session_motion, subject_betas
 from fsglove_sdk.sim.glove import SimulatedGlove
 from fsglove_sdk.tracking import PoseAligner, dorsal_angular_speed, estimate_time_offset, tracker_angular_speed
 from fsglove_sdk.transport.client_source import GrpcGloveSource
+
+TRACKER_WAIT_S = 0.03
+"""How long a glove frame waits for the tracker pose of its instant (the tracker's latency differs)."""
 
 MESH_EVERY = 5
 """Mesh error is measured on every n-th streamed frame (the rest use keypoints only)."""
@@ -70,8 +74,10 @@ class HandReport:
         retarget_ms: Per-frame retargeting time, p50 and p99.
         clock_offset_error_ms: Median |estimated server→client clock offset| (the truth is 0 on one machine).
         exports: Files written.
-        sample_poses: A few (estimated, true) poses with their betas, for pictures.
         true_betas: The subject's shape.
+        hand_frames: The calibrated stream (for pictures).
+        true_poses: ``(N, 16, 3)`` ground truth matched to ``hand_frames`` (NaN where none).
+        pictures: PNGs written.
     """
 
     hand: HandSide
@@ -92,9 +98,10 @@ class HandReport:
     robot_pinch: dict[str, float] = field(default_factory=dict)
     retarget_ms: tuple[float, float] = (float("nan"), float("nan"))
     exports: list[Path] = field(default_factory=list)
-    sample_poses: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
-    retarget_samples: list[tuple[HandFrame, dict[str, float]]] = field(default_factory=list)
+    hand_frames: list[HandFrame] = field(default_factory=list)
+    true_poses: np.ndarray = field(default_factory=lambda: np.empty((0, 16, 3)))
+    pictures: list[Path] = field(default_factory=list)
     clock_offset_error_ms: float = float("nan")
 
 
@@ -234,7 +241,7 @@ class _HandRun:
         calib_frames = []
         for frame in frames:
             calib_frames.append(frame)
-            progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns))
+            progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
             self.emit("progress", (self.hand, progress))
             if session.complete:
                 break
@@ -271,14 +278,14 @@ class _HandRun:
         heldout = {f: self.spans[f"heldout_pinch_{f}"] for f in PINCH_FINGERS}
         pinch_mm = {f: [] for f in PINCH_FINGERS}
         robot_closed = {f: [] for f in PINCH_FINGERS}
-        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns, clock_err = [], [], [], [], [], [], []
+        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns, clock_err, true_poses = [], [], [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
         try:
             for n, frame in enumerate(frames):
                 if self.glove.finished and frame.frame_time_ns > self.glove.ground_truth.frames()[-1].host_time_ns:
                     break  # the simulated session is over; the server only repeats stale frames now
-                hand_frame = tracker.process(frame, self._aligner.pose_at(frame.frame_time_ns))
+                hand_frame = tracker.process(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
                 start = time.perf_counter_ns()
                 robot = retargeter.step(hand_frame)
                 retarget_ns.append(time.perf_counter_ns() - start)
@@ -290,6 +297,8 @@ class _HandRun:
                 clock_offset = self._client.clock.offset_at(frame.frame_time_ns)
                 clock_err.append(clock_offset)
                 truth = self.glove.ground_truth.lookup(frame.frame_time_ns - clock_offset, tolerance_ns=6_000_000)
+                self.report.hand_frames.append(hand_frame)
+                true_poses.append(truth.pose if truth is not None else np.full((16, 3), np.nan))
                 if truth is None or not hand_frame.joint_valid.all():
                     continue
                 t0 = frame.frame_time_ns if t0 is None else t0
@@ -308,10 +317,6 @@ class _HandRun:
                     est_v = est_v - est_j[0]
                     true_v = true_v - true_j[0]
                     mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
-                    if len(self.report.sample_poses) < 4 and n % 400 == 0:
-                        self.report.sample_poses.append((hand_frame.pose.copy(), truth.pose.copy()))
-                    if n % 400 == 0 and len(self.report.retarget_samples) < 3:
-                        self.report.retarget_samples.append((hand_frame, robot.named()))
                     if in_pinch:
                         groups = self.model.vertex_groups
                         pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
@@ -321,6 +326,7 @@ class _HandRun:
                 exporter.close()
         r = self.report
         r.times_s = np.array(times)
+        r.true_poses = np.array(true_poses).reshape(-1, 16, 3)
         r.joint_error_deg = np.array(joint_err).reshape(-1, 15)
         r.fingertip_error_mm = np.array(tip_err).reshape(-1, 5)
         r.mesh_error_mm = np.array(mesh_err)
@@ -398,5 +404,12 @@ def run_demo(
     for run in runs:
         if run.error is not None:
             raise RuntimeError(f"{run.hand.value} hand: {run.error}") from run.error
+    t = time.perf_counter()
+    for run in runs:
+        r = run.report
+        emit("stage", f"{run.hand.value}: drawing pictures")
+        take = HandTake(r.calibration.profile, r.hand_frames, r.true_poses, r.true_betas)
+        r.pictures = sorted(write_pictures(take, run.model, out_dir).pictures.values())
+    timings["pictures"] = time.perf_counter() - t
     return DemoReport({run.hand.value: run.report for run in runs}, out_dir, timings)
 

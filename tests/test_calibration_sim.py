@@ -118,3 +118,13 @@ def test_pose_not_held_is_refused(scene):
         capture.holds["x_rotation"][k] = quat_multiply(capture.holds["x_rotation"][k], bend)
     with pytest.raises(CalibrationRefused, match=r"IMU [23] \(index[23]\) disagrees .* x_rotation hold"):
         calibrate(capture, scene.model, solve_shape=False)
+
+
+def test_tracker_missing_in_a_hold_is_refused(scene):
+    from fsglove_sdk.datamodel import RigidBodyPose
+
+    capture = _capture(scene.frames)
+    for name in ("rest", "x_rotation"):
+        capture.tracker[name] = RigidBodyPose("hand", 0, 0, np.zeros(3), np.array([1.0, 0, 0, 0]))
+    with pytest.raises(CalibrationRefused, match="tracker gave no poses during the y_rotation hold"):
+        calibrate(capture, scene.model, solve_shape=False)

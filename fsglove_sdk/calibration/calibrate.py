@@ -23,7 +23,6 @@ from fsglove_sdk.hand.anatomy import model_joint_frames, pose_from_link_rotation
 from fsglove_sdk.hand.model_data import JOINT_NAMES, HandModelData
 from fsglove_sdk.mounting import nominal_link_R_imu
 from fsglove_sdk.rotations import matrix_to_quat, quat_angle, quat_to_matrix
-from fsglove_sdk.torch_threads import single_threaded_torch
 
 REFERENCE_STEPS = ("rest", "x_rotation", "y_rotation")
 
@@ -173,12 +172,15 @@ def calibrate(
         from fsglove_sdk.calibration.shape import solve_shape as _solve_shape
 
         fingers = list(pinch_poses)
-        with single_threaded_torch():
-            shape = _solve_shape(model, np.stack([pinch_poses[f] for f in fingers]), fingers, measurements)
+        shape = _solve_shape(model, np.stack([pinch_poses[f] for f in fingers]), fingers, measurements)
         betas = np.asarray(shape.betas, dtype=float)
 
     dorsal = None
-    if all(name in capture.tracker for name in REFERENCE_STEPS):
+    tracked = [name for name in REFERENCE_STEPS if name in capture.tracker]
+    if tracked and len(tracked) < len(REFERENCE_STEPS):
+        missing = ", ".join(n for n in REFERENCE_STEPS if n not in tracked)
+        raise CalibrationRefused(f"the tracker gave no poses during the {missing} hold(s), so it cannot be aligned; check the tracker and redo")
+    if tracked:
         model_R_wrist = link_rotations_from_imus(capture.reference_holds(), pose)[:, 0]
         bodies = [capture.tracker[name] for name in REFERENCE_STEPS]
         dorsal = align_dorsal_tracker(

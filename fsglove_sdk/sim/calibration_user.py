@@ -17,7 +17,6 @@ from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand.anatomy import BEND, JOINT_LIMITS, model_joint_frames, pose_to_anatomical
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, NUM_JOINTS, HandModelData
 from fsglove_sdk.sim.motion import Motion, concatenate, hold, move_to
-from fsglove_sdk.torch_threads import single_threaded_torch
 
 PINCH_FINGERS = ("index", "middle", "ring", "little")
 
@@ -155,8 +154,7 @@ def perform_calibration(
     spans["functional"] = (start, count)
     pinch_poses = {}
     for finger in PINCH_FINGERS:
-        with single_threaded_torch():
-            pose = pinch_pose(model, betas, finger, rng)
+        pose = pinch_pose(model, betas, finger, rng)
         target = pose_to_anatomical(pose, frames, hand)
         target[0] = 0.0
         add(move_to(current, target, rate_hz, rate, min_duration_s=0.6))
@@ -223,9 +221,7 @@ def session_motion(
     current = free.angles[-1]
     position = free.wrist_position[-1]
     for finger in PINCH_FINGERS:
-        with single_threaded_torch():
-            pose = pinch_pose(model, betas, finger, rng)
-        target = pose_to_anatomical(pose, performance.frames, model.hand)
+        target = pose_to_anatomical(pinch_pose(model, betas, finger, rng), performance.frames, model.hand)
         target[0] = current[0]
         pieces.append(move_to(current, target, rate_hz, spec.move_rate_deg_s, position, position, min_duration_s=0.6))
         count += len(pieces[-1].angles)
