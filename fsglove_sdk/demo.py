@@ -25,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from fsglove_sdk.calibration.calibrate import CalibrationResult, calibrate
+from fsglove_sdk.calibration.online import OnlineRefiner
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.calibration.session import CalibrationSession
 from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.measurements import HandMeasurements, measure_hand
 from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST, PULP_GROUPS
@@ -73,6 +75,7 @@ class HandReport:
         robot_pinch: Finger → share of held-out pinch frames the LEAP closed.
         retarget_ms: Per-frame retargeting time, p50 and p99.
         clock_offset_error_ms: Median |estimated server→client clock offset| (the truth is 0 on one machine).
+        refinement_deg: Largest installation correction the online refinement made, deg.
         exports: Files written.
         true_betas: The subject's shape.
         hand_frames: The calibrated stream (for pictures).
@@ -103,6 +106,7 @@ class HandReport:
     true_poses: np.ndarray = field(default_factory=lambda: np.empty((0, 16, 3)))
     pictures: list[Path] = field(default_factory=list)
     clock_offset_error_ms: float = float("nan")
+    refinement_deg: float = float("nan")
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
@@ -142,6 +146,7 @@ class DemoReport:
                 "wrist_error_p95_mm": _percentile(h.wrist_error_mm, 95),
                 "heldout_pinch_mm": h.pinch_mm,
                 "leap_pinch_closed": h.robot_pinch,
+                "online_refinement_max_deg": h.refinement_deg,
                 "retarget_p50_ms": h.retarget_ms[0],
                 "retarget_p99_ms": h.retarget_ms[1],
                 "betas": [float(b) for b in h.calibration.profile.betas] if h.calibration else [],
@@ -266,7 +271,10 @@ class _HandRun:
 
     def _stream(self, frames, result: CalibrationResult) -> None:
         profile = result.profile
-        tracker = HandTracker(profile, self.model)
+        # Online refinement is on in the demo: it keeps re-estimating the installations from the
+        # hinge and joint-limit priors while the hand moves.
+        refiner = OnlineRefiner(profile.link_R_imu, model_joint_frames(self.model), self.hand)
+        tracker = HandTracker(profile, self.model, refiner=refiner)
         est_hand = FastHand(self.model, profile.betas)
         retargeter = load(GROUP_RETARGETERS, "mink")(robot=f"leap_{self.hand.value}", model=self.model)
         stem = self.out_dir / f"demo_{self.hand.value}"
@@ -335,6 +343,7 @@ class _HandRun:
         r.robot_pinch = {f: float(np.mean(v)) for f, v in robot_closed.items() if v and _robot_finger(f)}
         r.retarget_ms = (float(np.percentile(retarget_ns, 50)) / 1e6, float(np.percentile(retarget_ns, 99)) / 1e6) if retarget_ns else r.retarget_ms
         r.exports = [Path(e.path) for e in exporters]
+        r.refinement_deg = float(refiner.correction_deg.max())
         r.clock_offset_error_ms = float(np.median(np.abs(clock_err))) / 1e6 if clock_err else float("nan")
 
     def close(self) -> None:

@@ -82,7 +82,7 @@ def test_calibration_guides_through_the_steps_solves_and_accepts(scene, tmp_path
     assert snap.mode is ViewerMode.REVIEW, snap.summary
     assert all(done for _, done in snap.calibration.steps)
     assert len(snap.residuals) == NUM_IMUS
-    # A clean simulated user holds well within the solver's 12° refusal limit.
+    # A clean simulated user holds well within the solver's refusal limit (16°).
     assert max(max(r.hold_deg) for r in snap.residuals) < 12.0
     assert "Worst hold residual" in snap.summary
     np.testing.assert_allclose([r.hold_deg for r in snap.residuals], np.rad2deg(state.result.pose.hold_residual_rad).T)

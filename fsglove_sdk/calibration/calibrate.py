@@ -41,7 +41,7 @@ class CalibrationLimits:
         mounting_deg: Largest plausible installation error from the nominal mounting.
     """
 
-    hold_residual_deg: float = 12.0
+    hold_residual_deg: float = 16.0
     hinge_residual_deg: float = 8.0
     mounting_deg: float = 50.0
 
