@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 
 from fsglove_sdk.datamodel import GloveFrame, ImuHealth, ImuSample
 from fsglove_sdk.driver.config import GloveConfig, bundled_config, load_config
 from fsglove_sdk.driver.serial_reader import SerialGloveReader
+from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.sync import ImuSynchronizer
 
@@ -45,10 +45,8 @@ class SerialGloveSource(Source):
             imus=[p.imu for p in cfg.ports],
         )
         self.reader = SerialGloveReader(cfg, self._on_sample)
-        self.frames_dropped = 0
-        self._queue: deque[GloveFrame] = deque()
-        self._queue_size = queue_size
-        self._cond = threading.Condition()
+        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_size)
+        self._sync_lock = threading.Lock()
         self._closed = threading.Event()
         self._ticker: threading.Thread | None = None
         if start:
@@ -74,15 +72,7 @@ class SerialGloveSource(Source):
 
     def frames(self) -> Iterator[GloveFrame]:
         """Synchronized frames as they are completed; ends when the source is closed."""
-        while True:
-            with self._cond:
-                while not self._queue and not self._closed.is_set():
-                    self._cond.wait()
-                if not self._queue:
-                    return
-                batch = list(self._queue)
-                self._queue.clear()
-            yield from batch
+        return iter(self._queue)
 
     def health(self) -> list[ImuHealth]:
         """Per-IMU health from the reader (16 entries)."""
@@ -96,14 +86,18 @@ class SerialGloveSource(Source):
         self.reader.stop()
         if self._ticker is not None:
             self._ticker.join()
-        with self._cond:
-            self._cond.notify_all()
+        self._queue.close()
+
+    @property
+    def frames_dropped(self) -> int:
+        """Frames lost because the consumer fell ``queue_size`` frames behind."""
+        return self._queue.dropped
 
     def _on_sample(self, sample: ImuSample) -> None:
-        with self._cond:
+        with self._sync_lock:
             frames = self.sync.push(sample)
             if frames:
-                self._enqueue(frames)
+                self._queue.put_many(frames)
 
     def _tick(self) -> None:
         # Sleep until the synchronizer's next deadline, not a fixed period: a frame held for a
@@ -111,21 +105,12 @@ class SerialGloveSource(Source):
         period_s = 1.0 / self.config.rate_hz
         wait_s = period_s
         while not self._closed.wait(wait_s):
-            with self._cond:
+            with self._sync_lock:
                 now = time.monotonic_ns()
                 frames = self.sync.flush(now)
                 if frames:
-                    self._enqueue(frames)
+                    self._queue.put_many(frames)
                 deadline = self.sync.next_deadline_ns()
             # flush() emits strictly after the deadline, hence the extra microsecond.
             wait_s = period_s if deadline is None else min(period_s, max(0.0, (deadline - now) / 1e9 + 1e-6))
 
-    def _enqueue(self, frames: list[GloveFrame]) -> None:
-        queue = self._queue
-        queue.extend(frames)
-        excess = len(queue) - self._queue_size
-        if excess > 0:
-            for _ in range(excess):
-                queue.popleft()
-            self.frames_dropped += excess
-        self._cond.notify()

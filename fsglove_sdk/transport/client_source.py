@@ -25,6 +25,7 @@ import grpc
 import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuHealth
+from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2 as pb
 from fsglove_sdk.transport.client import GloveClient, RemoteInfo, make_channel
@@ -160,9 +161,7 @@ class GrpcGloveSource(Source):
         self.clock = ClockOffsetEstimator()
         self.remote_info: RemoteInfo | None = None
         self._health = [ImuHealth(imu=k) for k in range(NUM_IMUS)]
-        self._queue: deque[GloveFrame] = deque(maxlen=queue_frames)
-        self._cond = threading.Condition()
-        self._error: TransportError | None = None
+        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames)
         self._closed = threading.Event()
         self._connected = threading.Event()
         self._client: GloveClient | None = None
@@ -229,18 +228,7 @@ class GrpcGloveSource(Source):
 
     def frames(self) -> Iterator[GloveFrame]:
         """Frames in order across reconnects; ends on ``close()``; raises ``TransportError`` if refused."""
-        while True:
-            with self._cond:
-                while not self._queue and not self._closed.is_set() and self._error is None:
-                    self._cond.wait()
-                if self._queue:
-                    batch = list(self._queue)
-                    self._queue.clear()
-                elif self._error is not None:
-                    raise self._error
-                else:
-                    return
-            yield from batch
+        return iter(self._queue)
 
     def health(self) -> list[ImuHealth]:
         """Last polled per-IMU health of the remote glove (16 entries, ``last_seen_ns`` on the local clock)."""
@@ -256,8 +244,7 @@ class GrpcGloveSource(Source):
             call.cancel()
         for t in self._threads:
             t.join(5.0)
-        with self._cond:
-            self._cond.notify_all()
+        self._queue.close()
 
     def _client_for(self) -> GloveClient:
         channel = make_channel(self.target, tls=self._tls, root_certs=self._root_certs, server_name=self._server_name)
@@ -384,14 +371,9 @@ class GrpcGloveSource(Source):
         return True
 
     def _put(self, frame: GloveFrame) -> None:
-        with self._cond:
-            if len(self._queue) == self._queue.maxlen:
-                self.counters.local_dropped += 1
-            self._queue.append(frame)
-            self._cond.notify()
+        self._queue.put(frame)
+        self.counters.local_dropped = self._queue.dropped
 
     def _fail(self, error: TransportError) -> None:
         log.error("%s", error)
-        with self._cond:
-            self._error = error
-            self._cond.notify_all()
+        self._queue.close(error)

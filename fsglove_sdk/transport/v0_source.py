@@ -20,7 +20,6 @@ import math
 import re
 import threading
 import time
-from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
@@ -29,6 +28,7 @@ import grpc
 import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuHealth, ImuSample, ImuStatus
+from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.transport._gen.fsglove_v0 import imu_packet_pb2 as v0
 from fsglove_sdk.transport._gen.fsglove_v0 import imu_packet_pb2_grpc as v0_grpc
@@ -147,8 +147,7 @@ class FsgloveV0Source(Source):
         self._last: list[ImuSample | None] = [None] * NUM_IMUS
         self._seen = np.zeros(NUM_IMUS, dtype=np.int64)
         self._seq = 0
-        self._queue: deque[GloveFrame] = deque(maxlen=queue_frames)
-        self._cond = threading.Condition()
+        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames)
         self._closed = threading.Event()
         self._connected = threading.Event()
         self._call: grpc.Call | None = None
@@ -187,15 +186,7 @@ class FsgloveV0Source(Source):
 
     def frames(self) -> Iterator[GloveFrame]:
         """Frames in arrival order across stream restarts; ends on ``close()``."""
-        while True:
-            with self._cond:
-                while not self._queue and not self._closed.is_set():
-                    self._cond.wait()
-                if not self._queue:
-                    return
-                batch = list(self._queue)
-                self._queue.clear()
-            yield from batch
+        return iter(self._queue)
 
     def health(self) -> list[ImuHealth]:
         """Per-IMU counts as seen through the original server (it reports no port errors)."""
@@ -225,8 +216,7 @@ class FsgloveV0Source(Source):
             call.cancel()
         if self._thread is not None:
             self._thread.join(5.0)
-        with self._cond:
-            self._cond.notify_all()
+        self._queue.close()
 
     def _run(self) -> None:
         delay = self._reconnect[0]
@@ -334,8 +324,5 @@ class FsgloveV0Source(Source):
         return frame
 
     def _put(self, frame: GloveFrame) -> None:
-        with self._cond:
-            if len(self._queue) == self._queue.maxlen:
-                self.counters.local_dropped += 1
-            self._queue.append(frame)
-            self._cond.notify()
+        self._queue.put(frame)
+        self.counters.local_dropped = self._queue.dropped
