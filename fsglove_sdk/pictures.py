@@ -50,7 +50,8 @@ def _bare_3d(ax: Any) -> None:
     ax.set_xticks([])
     ax.set_yticks([])
     ax.set_zticks([])
-    ax.view_init(elev=35, azim=-60)
+    # From above the fingertips, thumb side: fingers and thumb in view, not the wrist cap.
+    ax.view_init(elev=40, azim=150)
 
 
 def _shaded_mesh(ax: Any, faces: np.ndarray, vertices: np.ndarray, color: str) -> None:
