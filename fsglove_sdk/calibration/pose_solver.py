@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, HandSide
+from fsglove_sdk.calibration.robust_lm import robust_least_squares
 from fsglove_sdk.hand.anatomy import JOINT_LIMITS, SPREAD, TWIST, limit_excess
 from fsglove_sdk.hand.model_data import JOINT_PARENTS
 from fsglove_sdk.mounting import model_R_imuworld, nominal_link_R_imu
@@ -140,8 +141,87 @@ def _local_twist_spread(
     return twist, spread, bend
 
 
+_UP = np.array([0.0, 1.0, 0.0])
+"""Every IMU world's vertical in the model world (``A_i e_z`` for any heading)."""
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices of ``(..., 3)`` vectors."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def _exp(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation ``Exp(v)`` and its left Jacobian ``J_l(v)`` (``d Exp(v) = [J_l dv]^ Exp(v)``), ``(..., 3, 3)`` each."""
+    theta2 = np.sum(v * v, axis=-1)[..., None, None]
+    theta = np.sqrt(theta2)
+    small = theta2 < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    K = _skew(v)
+    K2 = K @ K
+    eye = np.eye(3)
+    return eye + a * K + b * K2, eye + b * K + c * K2
+
+
+def _log(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` of ``(..., 3, 3)`` rotations (angle below π)."""
+    v = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sqrt(np.sum(v * v, axis=-1))
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    theta = np.arctan2(s, c)
+    out = v * np.where(s > 1e-12, theta / np.maximum(s, 1e-300), 1.0)[..., None]
+    near_pi = c < -0.99
+    if near_pi.any():
+        # The skew part vanishes near π; the quaternion route stays accurate there.
+        out[near_pi] = matrix_to_axis_angle(R[near_pi])
+    return out
+
+
+def _inv_left_jacobian(r: np.ndarray) -> np.ndarray:
+    """``J_l(r)⁻¹`` ``(..., 3, 3)``: how ``Log(Exp(ε) Exp(r))`` moves with ``ε``."""
+    theta2 = np.sum(r * r, axis=-1)[..., None, None]
+    theta = np.sqrt(theta2)
+    small = theta2 < 1e-6
+    safe = np.where(small, 1.0, theta)
+    d = np.where(small, 1.0 / 12.0 + theta2 / 720.0, 1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+    K = _skew(r)
+    return np.eye(3) - 0.5 * K + d * (K @ K)
+
+
+def _euler_zyx_and_rate(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Twist/spread/bend ``(..., 3)`` of ``L = Rz(bend) Ry(spread) Rx(twist)`` and ``(..., 3, 3)`` their
+    derivative with respect to a left perturbation ``Exp(ω) L`` (rows: twist, spread, bend)."""
+    spread = -np.arcsin(np.clip(L[..., 2, 0], -1.0, 1.0))
+    twist = np.arctan2(L[..., 2, 1], L[..., 2, 2])
+    bend = np.arctan2(L[..., 1, 0], L[..., 0, 0])
+    # ω = e_z·ḃend + Rz(bend) e_y·ṡpread + L e_x·ṫwist, inverted in closed form.
+    cs2 = np.maximum(L[..., 0, 0] ** 2 + L[..., 1, 0] ** 2, 1e-12)
+    cs = np.sqrt(cs2)
+    cb, sb = L[..., 0, 0] / cs, L[..., 1, 0] / cs
+    ss = -L[..., 2, 0]
+    z = np.zeros_like(cs)
+    D = np.stack(
+        [
+            np.stack([L[..., 0, 0] / cs2, L[..., 1, 0] / cs2, z], -1),
+            np.stack([-sb, cb, z], -1),
+            np.stack([ss * cb / cs, ss * sb / cs, z + 1.0], -1),
+        ],
+        -2,
+    )
+    return np.stack([twist, spread, bend], axis=-1), D
+
+
 class _Problem:
-    """Parameter packing and residuals of the joint least-squares problem."""
+    """Parameter packing, residuals and their analytic Jacobian for the joint least-squares problem.
+
+    Parameters: 16 headings (or one shared), 16 × 3 installation corrections (axis-angle,
+    left-multiplied on the initial ``C_i``), the rest pose's tilt (2), and the x- and y-poses'
+    corrections (3 + 3). All derivatives follow from left perturbations ``R → Exp(δ) R``.
+    """
 
     N_H = NUM_IMUS
     N_C = 3 * NUM_IMUS
@@ -149,13 +229,27 @@ class _Problem:
     def __init__(self, holds_R, functional_R, frames, hand, options, C0, P0):
         self.holds_R = holds_R  # (3, 16, 3, 3)
         self.functional_R = functional_R  # (T, 16, 3, 3) or None
-        self.frames = frames
         self.hand = hand
         self.opt = options
         self.C0 = C0  # (16, 3, 3) initial installation
         self.P0 = P0  # (3, 3, 3) initial pose rotations
         self.C_nominal = nominal_link_R_imu(hand)
         self.n_params = self.N_H + self.N_C + 2 + 3 + 3
+        self.joints = np.arange(1, NUM_IMUS)
+        self.parents = JOINT_PARENTS[self.joints]
+        self.F = frames[self.joints]  # (15, 3, 3)
+        # A left perturbation δ of a link maps to the left perturbation of its mirrored local rotation
+        # ``M R M`` as ``-M δ`` (left hand) — the identity for the right hand.
+        self.mu = -_MIRROR if hand is HandSide.LEFT else np.eye(3)
+        self.lo = JOINT_LIMITS[1:, :, 0]
+        self.hi = JOINT_LIMITS[1:, :, 1]
+        n_samples = 0 if functional_R is None else len(functional_R)
+        self.n_rows = 3 * NUM_IMUS * 3
+        if functional_R is not None:
+            self.n_rows += n_samples * (2 * len(HINGE_JOINTS) + len(NO_TWIST_JOINTS) + 3 * len(self.joints))
+        if options.use_priors:
+            self.n_rows += self.N_C + 2 + 4
+        self._cache_x = None
 
     def headings(self, x) -> np.ndarray:
         """``(16,)`` heading per IMU; with a shared heading, the first parameter for all."""
@@ -163,80 +257,155 @@ class _Problem:
             return np.full(NUM_IMUS, x[0])
         return x[: self.N_H]
 
-    def unpack(self, x):
+    def _state(self, x):
+        """Rotations and their parameter Jacobians at ``x`` (cached: scipy asks for f and J at the same x)."""
+        if self._cache_x is not None and np.array_equal(x, self._cache_x):
+            return self._cache
         h = self.headings(x)
         c = x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3)
         g = x[self.N_H + self.N_C : self.N_H + self.N_C + 2]
-        w1 = x[-6:-3]
-        w2 = x[-3:]
+        p_vec = np.stack([np.array([g[0], 0.0, g[1]]), x[-6:-3], x[-3:]])
         A = model_R_imuworld(h)
-        C = axis_angle_to_matrix(c) @ self.C0
-        G = axis_angle_to_matrix(np.array([g[0], 0.0, g[1]])) @ self.P0[0]
-        P = np.stack([G, axis_angle_to_matrix(w1) @ self.P0[1], axis_angle_to_matrix(w2) @ self.P0[2]])
+        E_c, J_c = _exp(c)
+        C = E_c @ self.C0
+        E_p, J_p = _exp(p_vec)
+        P = E_p @ self.P0
+        self._cache_x = np.array(x, copy=True)
+        self._cache = (A, C, P, J_c, J_p, g, {})
+        return self._cache
+
+    def unpack(self, x):
+        A, C, P, *_ = self._state(x)
         return A, C, P
 
     def hold_residuals(self, A, C, P) -> np.ndarray:
         """``(3, 16, 3)`` rotation-vector error of each hold, rad."""
-        pred = np.swapaxes(A, -1, -2)[None] @ P[:, None] @ C[None]
-        return matrix_to_axis_angle(np.swapaxes(pred, -1, -2) @ self.holds_R)
+        PC = P[:, None] @ C[None]  # (3, 16, 3, 3)
+        E = np.swapaxes(PC, -1, -2) @ (A[None] @ self.holds_R)
+        return _log(E), PC
 
     def functional_terms(self, A, C):
-        """Hinge twist/spread, MCP twist and limit excess over the functional motion."""
-        model_R_link = A @ self.functional_R @ np.swapaxes(C, -1, -2)
-        joints = np.arange(1, 16)
-        twist, spread, bend = _local_twist_spread(model_R_link, self.frames, joints, self.hand)
-        angles = np.stack([twist, spread, bend], axis=-1)
+        """Hinge twist/spread, MCP twist and limit excess over the functional motion, and what the Jacobian needs."""
+        link = A @ self.functional_R @ np.swapaxes(C, -1, -2)  # (T, 16, 3, 3) model_R_link
+        parent = link[:, self.parents]
+        local = np.swapaxes(parent, -1, -2) @ link[:, self.joints]
+        if self.hand is HandSide.LEFT:
+            local = _MIRROR @ local @ _MIRROR
+        L = np.swapaxes(self.F, -1, -2) @ local @ self.F
+        angles, D = _euler_zyx_and_rate(L)
         hinge = angles[:, HINGE_JOINTS - 1, :2]
-        mcp = twist[:, NO_TWIST_JOINTS - 1]
-        excess = limit_excess(angles, JOINT_LIMITS[1:])
-        return hinge, mcp, excess
+        mcp = angles[:, NO_TWIST_JOINTS - 1, 0]
+        below = self.lo - angles
+        above = angles - self.hi
+        excess = np.maximum(below, 0.0) + np.maximum(above, 0.0)
+        limit_sign = (above > 0).astype(float) - (below > 0)
+        return hinge, mcp, excess, (parent, local, D, limit_sign)
 
     def residuals(self, x) -> np.ndarray:
-        A, C, P = self.unpack(x)
+        A, C, P, J_c, J_p, g, extra = self._state(x)
         o = self.opt
-        parts = [self.hold_residuals(A, C, P).ravel() / o.hold_sigma]
+        hold, PC = self.hold_residuals(A, C, P)
+        extra["hold"] = (hold, PC)
+        parts = [hold.ravel() / o.hold_sigma]
         if self.functional_R is not None:
-            hinge, mcp, excess = self.functional_terms(A, C)
+            hinge, mcp, excess, aux = self.functional_terms(A, C)
+            extra["functional"] = aux
             parts += [hinge.ravel() / o.hinge_sigma, mcp.ravel() / o.mcp_twist_sigma, excess.ravel() / o.limit_sigma]
         if o.use_priors:
-            mounting = matrix_to_axis_angle(C @ self.C_nominal.T)
-            parts.append(mounting.ravel() / o.mounting_sigma)
-            g = x[self.N_H + self.N_C : self.N_H + self.N_C + 2]
-            parts.append(g / o.rest_tilt_sigma)
-            rel = matrix_to_axis_angle(P[1:] @ P[0].T)
-            axes = rel / np.maximum(np.linalg.norm(rel, axis=-1, keepdims=True), 1e-9)
+            mounting = _log(C @ self.C_nominal.T)
+            rel = _log(P[1:] @ P[0].T)
+            norm = np.maximum(np.linalg.norm(rel, axis=-1, keepdims=True), 1e-9)
+            axes = rel / norm
+            extra["priors"] = (mounting, rel, norm, axes)
+            parts += [mounting.ravel() / o.mounting_sigma, g / o.rest_tilt_sigma]
             parts.append(np.array([axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 2]]) / o.axis_sigma)
         return np.concatenate(parts)
 
-    def sparsity(self, n_samples: int) -> np.ndarray:
-        """Which parameters each residual depends on (lets the solver group Jacobian columns)."""
-        cols_h = (lambda i: [0]) if self.opt.shared_heading else (lambda i: [i])  # noqa: E731
-        cols_c = lambda i: list(range(self.N_H + 3 * i, self.N_H + 3 * i + 3))  # noqa: E731
-        g_cols = [self.N_H + self.N_C, self.N_H + self.N_C + 1]
-        pose_cols = [g_cols, g_cols + list(range(self.n_params - 6, self.n_params - 3)), g_cols + list(range(self.n_params - 3, self.n_params))]
-        rows = []
+    def _h_col(self, i):
+        return np.zeros_like(i) if self.opt.shared_heading else i
+
+    def jacobian(self, x) -> np.ndarray:
+        """``(rows, params)`` derivative of ``residuals`` at ``x``."""
+        A, C, P, J_c, J_p, g, extra = self._state(x)
+        if "hold" not in extra:
+            self.residuals(x)
+        o = self.opt
+        J = np.zeros((self.n_rows, self.n_params))
+        imus = np.arange(NUM_IMUS)
+        c_cols = self.N_H + 3 * imus[:, None] + np.arange(3)  # (16, 3)
+        g_cols = self.N_H + self.N_C + np.arange(2)
+        pose_cols = [g_cols, self.n_params - 6 + np.arange(3), self.n_params - 3 + np.arange(3)]
+
+        # Holds: Log(Cᵀ Pᵀ A Obs): C → Exp(δ)C gives Exp(−Cᵀδ)·; P → Exp(ε)P gives Exp(−(PC)ᵀε)·;
+        # a heading step turns A about the vertical: Exp((PC)ᵀ up·dh)·.
+        hold, PC = extra["hold"]
+        Jinv = _inv_left_jacobian(hold) / o.hold_sigma  # (3, 16, 3, 3)
+        PCt = np.swapaxes(PC, -1, -2)
+        d_c = -Jinv @ np.swapaxes(C, -1, -2)[None] @ J_c[None]
+        d_h = Jinv @ (PCt @ _UP)[..., None]
+        d_p = -Jinv @ PCt @ J_p[:, None]
+        d_p[0, ..., 1] = d_p[0, ..., 2]  # the rest pose's parameters are its x and z tilt
+        rows = (np.arange(3)[:, None] * NUM_IMUS + imus) * 3  # (3, 16)
+        r3 = rows[..., None] + np.arange(3)  # (3, 16, 3)
+        J[r3[..., None], c_cols[None, :, None, :]] = d_c
+        J[r3, self._h_col(imus)[None, :, None]] = d_h[..., 0]
         for k in range(3):
-            for i in range(NUM_IMUS):
-                rows += [cols_h(i) + cols_c(i) + pose_cols[k]] * 3
+            n = len(pose_cols[k])
+            J[r3[k][..., None], pose_cols[k]] = d_p[k, :, :, :n]
+        row = 3 * NUM_IMUS * 3
+
         if self.functional_R is not None:
-            pair = lambda j: cols_h(j) + cols_c(j) + cols_h(JOINT_PARENTS[j]) + cols_c(JOINT_PARENTS[j])  # noqa: E731
-            for _ in range(n_samples):
-                for j in HINGE_JOINTS:
-                    rows += [pair(j)] * 2
-            for _ in range(n_samples):
-                rows += [pair(j) for j in NO_TWIST_JOINTS]
-            for _ in range(n_samples):
-                for j in range(1, 16):
-                    rows += [pair(j)] * 3
-        if self.opt.use_priors:
-            for i in range(NUM_IMUS):
-                rows += [cols_c(i)] * 3
-            rows += [[g_cols[0]], [g_cols[1]]]
-            rows += [pose_cols[1] + pose_cols[0]] * 2 + [pose_cols[2] + pose_cols[0]] * 2
-        S = np.zeros((len(rows), self.n_params), dtype=bool)
-        for r, cols in enumerate(rows):
-            S[r, cols] = True
-        return S
+            parent, local, D, limit_sign = extra["functional"]
+            T = len(self.functional_R)
+            # dangles/dω for a left perturbation Exp(ω) of the mirrored local rotation.
+            G = D @ np.swapaxes(self.F, -1, -2) @ self.mu  # (T, 15, 3, 3), per link-frame perturbation
+            Gl = D @ np.swapaxes(self.F, -1, -2)
+            # Child C_j → Exp(δ)C_j: local → local·Exp(−δ); parent C_p: local → Exp(δ)·local
+            # (``local`` is already mirrored for a left hand).
+            d_cc = -(Gl @ local @ self.mu) @ J_c[self.joints]
+            d_cp = G @ J_c[self.parents]
+            # Heading of the child turns it about the vertical: local → Exp(parentᵀ·up·dh)·local; the parent's, the opposite.
+            d_hc = G @ (np.swapaxes(parent, -1, -2) @ _UP)[..., None]  # (T, 15, 3, 1)
+            blocks = []
+            hinge_j = HINGE_JOINTS - 1
+            mcp_j = NO_TWIST_JOINTS - 1
+            blocks.append((hinge_j, slice(0, 2), 1.0 / o.hinge_sigma, None))
+            blocks.append((mcp_j, slice(0, 1), 1.0 / o.mcp_twist_sigma, None))
+            blocks.append((np.arange(15), slice(0, 3), 1.0 / o.limit_sigma, limit_sign))
+            for jj, comps, scale, sign in blocks:
+                dcc, dcp, dhc = d_cc[:, jj, comps] * scale, d_cp[:, jj, comps] * scale, d_hc[..., 0][:, jj, comps] * scale
+                if sign is not None:
+                    s = sign[:, jj, comps][..., None]
+                    dcc, dcp, dhc = dcc * s, dcp * s, dhc * s[..., 0]
+                n_c = dcc.shape[2]
+                r = row + np.arange(T * len(jj) * n_c).reshape(T, len(jj), n_c)
+                child, par = self.joints[jj], self.parents[jj]
+                J[r[..., None], c_cols[child][None, :, None, :]] = dcc
+                J[r[..., None], c_cols[par][None, :, None, :]] = dcp
+                if not self.opt.shared_heading:
+                    J[r, child[None, :, None]] = dhc
+                    J[r, par[None, :, None]] = -dhc
+                row += r.size
+
+        if o.use_priors:
+            mounting, rel, norm, axes = extra["priors"]
+            d_m = _inv_left_jacobian(mounting) @ J_c / o.mounting_sigma
+            r3 = row + 3 * imus[:, None] + np.arange(3)
+            J[r3[..., None], c_cols[:, None, :]] = d_m
+            row += self.N_C
+            J[row, g_cols[0]] = J[row + 1, g_cols[1]] = 1.0 / o.rest_tilt_sigma
+            row += 2
+            # rel_k = Log(P_k P_0ᵀ): P_k → Exp(ε)P_k moves it by J_l⁻¹ε, P_0 → Exp(ε)P_0 by −J_l⁻¹ Q ε.
+            Q = P[1:] @ P[0].T
+            Jinv = _inv_left_jacobian(rel)
+            n = axes[..., None]
+            proj = (np.eye(3) - n @ np.swapaxes(n, -1, -2)) / norm[..., None]
+            d_k = proj @ Jinv @ J_p[1:]
+            d_0 = -(proj @ Jinv @ Q @ J_p[0])[..., [0, 2]]
+            for r_off, (k, comp) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2))):
+                J[row + r_off, pose_cols[k + 1]] = d_k[k, comp] / o.axis_sigma
+                J[row + r_off, g_cols] = d_0[k, comp] / o.axis_sigma
+        return J
 
 
 def _initial_guess(holds_R: np.ndarray, hand: HandSide) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -283,8 +452,6 @@ def solve_pose_calibration(
     Returns:
         The calibration with per-pose, per-IMU residuals.
     """
-    from scipy.optimize import least_squares
-
     hand = HandSide.parse(hand)
     options = options or PoseSolverOptions()
     hold_quats = np.asarray(hold_quats, dtype=float)
@@ -298,23 +465,12 @@ def solve_pose_calibration(
     problem = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
     x0 = np.zeros(problem.n_params)
     x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
-    n_samples = 0 if func_R is None else len(func_R)
-    result = least_squares(
-        problem.residuals,
-        x0,
-        jac_sparsity=problem.sparsity(n_samples),
-        loss="soft_l1",
-        x_scale=1.0,
-        method="trf",
-        max_nfev=60,
-        xtol=1e-6,
-        ftol=1e-6,
-    )
+    result = robust_least_squares(problem.residuals, problem.jacobian, x0, max_iterations=40, ftol=1e-6, xtol=1e-6)
     A, C, P = problem.unpack(result.x)
-    hold_res = np.linalg.norm(problem.hold_residuals(A, C, P), axis=-1)
+    hold_res = np.linalg.norm(problem.hold_residuals(A, C, P)[0], axis=-1)
     hinge_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
-        hinge, _, _ = problem.functional_terms(A, C)
+        hinge = problem.functional_terms(A, C)[0]
         hinge_res[HINGE_JOINTS] = np.sqrt(np.mean(hinge**2, axis=(0, 2)))
     return PoseCalibration(
         hand=hand,
@@ -325,5 +481,5 @@ def solve_pose_calibration(
         hold_residual_rad=hold_res,
         hinge_residual_rad=hinge_res,
         cost=float(result.cost),
-        iterations=int(result.nfev),
+        iterations=int(result.evaluations),
     )

@@ -1,0 +1,101 @@
+"""Robust (soft-L1) Levenberg–Marquardt for small dense problems with an explicit Jacobian.
+
+The pose calibration has ~70 parameters and a few thousand residuals. A general
+trust-region solver factorises the tall Jacobian every iteration (an SVD of
+2400 × 72 costs more than the residuals and Jacobian together); here each
+iteration forms the ``n × n`` normal equations once and solves them, so an
+iteration costs one Jacobian, one ``JᵀWJ`` and a residual per trial step.
+
+The loss is soft-L1 on each residual, ``ρ(s) = 2(√(1+s) − 1)`` with ``s = (f/scale)²``
+and cost ``½ scale² Σ ρ`` (scipy's convention). Its curvature is taken by iteratively
+reweighted least squares (weights ``ρ'(s) = 1/√(1+s)``), whose quadratic model
+majorises the concave loss, so damped steps reliably lower the true cost. A step
+is kept only if it lowers the cost. Deterministic; pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobustLsqResult:
+    """Attributes: x ``(n,)`` solution; cost there; iterations (Jacobians taken); evaluations (residual calls)."""
+
+    x: np.ndarray
+    cost: float
+    iterations: int
+    evaluations: int
+
+
+def soft_l1_cost(f: np.ndarray, scale: float = 1.0) -> float:
+    """``½ scale² Σ 2(√(1 + (f/scale)²) − 1)`` of residuals ``f`` ``(m,)``."""
+    s = (f / scale) ** 2
+    # 2(√(1+s) − 1) written without cancellation for small s.
+    return float(scale**2 * np.sum(s / (np.sqrt(1.0 + s) + 1.0)))
+
+
+def robust_least_squares(
+    fun: Callable[[np.ndarray], np.ndarray],
+    jac: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    scale: float = 1.0,
+    max_iterations: int = 50,
+    ftol: float = 1e-6,
+    xtol: float = 1e-6,
+    gtol: float = 1e-10,
+) -> RobustLsqResult:
+    """Minimise the soft-L1 cost of ``fun(x)`` from ``x0``.
+
+    Args:
+        fun: ``(n,) → (m,)`` residuals.
+        jac: ``(n,) → (m, n)`` their Jacobian (called right after ``fun`` at the same point, so it may reuse work).
+        x0: ``(n,)`` start.
+        scale: Residual size where the loss turns from quadratic to linear.
+        max_iterations: Jacobians taken at most.
+        ftol: Stop once an accepted step lowers the cost by less than this fraction.
+        xtol: Stop once a step is shorter than ``xtol · (xtol + |x|)``.
+        gtol: Stop once the largest gradient entry is below this.
+    """
+    x = np.array(x0, dtype=float)
+    f = fun(x)
+    cost = soft_l1_cost(f, scale)
+    evaluations = 1
+    damping = 1e-3
+    nu = 2.0
+    iterations = 0
+    while iterations < max_iterations:
+        J = jac(x)
+        iterations += 1
+        weight = 1.0 / np.sqrt(1.0 + (f / scale) ** 2)
+        g = J.T @ (weight * f)
+        if np.max(np.abs(g)) < gtol:
+            break
+        H = (J * weight[:, None]).T @ J
+        diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
+        accepted = False
+        for _ in range(12):
+            step = np.linalg.solve(H + damping * np.diag(diag), -g)
+            x_new = x + step
+            f_new = fun(x_new)
+            evaluations += 1
+            cost_new = soft_l1_cost(f_new, scale)
+            predicted = 0.5 * step @ (damping * diag * step - g)
+            if cost_new < cost:
+                gain = (cost - cost_new) / max(predicted, 1e-300)
+                damping *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+                break
+            damping *= nu
+            nu *= 2.0
+        if not accepted:
+            break  # no damped step lowers the cost: x is a minimum to working precision
+        done = cost - cost_new < ftol * cost or np.linalg.norm(step) < xtol * (xtol + np.linalg.norm(x))
+        x, f, cost = x_new, f_new, cost_new
+        if done:
+            break
+    return RobustLsqResult(x, cost, iterations, evaluations)
