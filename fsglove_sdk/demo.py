@@ -289,6 +289,7 @@ class _HandRun:
         times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns, clock_err, true_poses = [], [], [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
+        truth_index = _TruthIndex(self.glove.ground_truth)
         try:
             for n, frame in enumerate(frames):
                 if self.glove.finished and frame.frame_time_ns > self.glove.ground_truth.frames()[-1].host_time_ns:
@@ -300,11 +301,9 @@ class _HandRun:
                 exporters[0].write(frame)
                 for exporter in exporters:
                     exporter.write(hand_frame)
-                # Ground truth is keyed on the server's clock; the client mapped the frame onto its own
-                # with its offset estimate (the true offset is 0 here: one machine, one clock).
-                clock_offset = self._client.clock.offset_at(frame.frame_time_ns)
-                clock_err.append(clock_offset)
-                truth = self.glove.ground_truth.lookup(frame.frame_time_ns - clock_offset, tolerance_ns=6_000_000)
+                # The true offset is 0 here (one machine, one clock): what the client estimates is its error.
+                clock_err.append(self._client.clock.offset_at(frame.frame_time_ns))
+                truth = truth_index.find(frame)
                 self.report.hand_frames.append(hand_frame)
                 true_poses.append(truth.pose if truth is not None else np.full((16, 3), np.nan))
                 if truth is None or not hand_frame.joint_valid.all():
@@ -371,6 +370,29 @@ class _HandRun:
                 self._server.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self._server.kill()
+
+
+class _TruthIndex:
+    """Ground-truth ticks found by an IMU sample's device timestamp: the tick it was sent in, exactly."""
+
+    def __init__(self, truth) -> None:
+        self._truth = truth
+        self._seen = 0
+        self._by_stamp: dict[tuple[int, int], object] = {}
+
+    def find(self, frame):
+        """The tick of the frame's first fresh sample, or None."""
+        k = int(np.argmax(frame.fresh)) if frame.fresh.any() else -1
+        if k < 0 or frame.samples[k] is None:
+            return None
+        key = (k, frame.samples[k].device_time_ns // 1_000_000)
+        if key not in self._by_stamp:
+            records = self._truth.frames()
+            for record in records[self._seen :]:
+                for imu, stamp in enumerate(record.device_time_ms):
+                    self._by_stamp[(imu, int(stamp))] = record
+            self._seen = len(records)
+        return self._by_stamp.get(key)
 
 
 def _robot_finger(human: str) -> str | None:
