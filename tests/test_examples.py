@@ -32,3 +32,19 @@ def test_examples_run_as_scripts():
     )
     assert result.returncode == 0, result.stderr
     assert "frames; CRC errors" in result.stdout
+
+
+def test_systemd_unit_runs_a_real_serve_command():
+    """The example unit's ExecStart is an ``fsglove serve`` invocation this CLI accepts."""
+    import shlex
+
+    from fsglove_sdk.cli.main import build_parser
+
+    unit = (EXAMPLES / "fsglove-serve.service").read_text()
+    sections = {line.strip() for line in unit.splitlines() if line.startswith("[")}
+    assert {"[Unit]", "[Service]", "[Install]"} <= sections
+    exec_line = next(line for line in unit.splitlines() if line.startswith("ExecStart="))
+    argv = shlex.split(exec_line.removeprefix("ExecStart="))
+    assert Path(argv[0]).name == "fsglove" and argv[1] == "serve"
+    args = build_parser().parse_args(argv[1:])
+    assert args.func.__module__ == "fsglove_sdk.cli.serve_cmd"
