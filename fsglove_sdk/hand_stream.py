@@ -14,11 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fsglove_sdk.calibration.imu_to_pose import ImuToPose
 from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuStatus, RigidBodyPose
+from fsglove_sdk.hand.anatomy import pose_from_link_rotations
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.model_data import JOINT_PARENTS, HandModelData
-from fsglove_sdk.rotations import matrix_to_axis_angle, matrix_to_quat, quat_to_matrix
+from fsglove_sdk.rotations import axis_angle_to_quat, quat_to_matrix
 
 
 @dataclass(slots=True)
@@ -90,8 +92,8 @@ class HandTracker:
         self.refiner = refiner
         self._hand = FastHand(model, profile.betas)
         self._A = profile.model_R_imuworld
-        self._Ct = np.swapaxes(profile.link_R_imu, -1, -2)
-        self._last_local = np.tile(np.eye(3), (NUM_IMUS, 1, 1))
+        self._to_pose = ImuToPose(profile.model_R_imuworld, profile.link_R_imu)
+        self._last_pose = np.zeros((NUM_IMUS, 3))
         self._rest_wrist = self._hand.joints_rest[0].copy()
 
     def wrist_position(self, tracker_pose: RigidBodyPose) -> np.ndarray:
@@ -110,18 +112,15 @@ class HandTracker:
                 usable[k] = True
             else:
                 quats[k] = (1.0, 0.0, 0.0, 0.0)
-        model_R_imu = self._A @ quat_to_matrix(quats)
-        Ct = self._Ct
-        if self.refiner is not None:
-            Ct = np.swapaxes(self.refiner.observe(frame.frame_time_ns, model_R_imu, usable & frame.fresh), -1, -2)
-        model_R_link = model_R_imu @ Ct
-        local = np.empty_like(model_R_link)
-        local[0] = model_R_link[0]
-        local[1:] = np.swapaxes(model_R_link[JOINT_PARENTS[1:]], -1, -2) @ model_R_link[1:]
+        if self.refiner is None:
+            pose = self._to_pose.pose(quats)
+        else:
+            model_R_imu = self._A @ quat_to_matrix(quats)
+            link_R_imu = self.refiner.observe(frame.frame_time_ns, model_R_imu, usable & frame.fresh)
+            pose = pose_from_link_rotations(model_R_imu @ np.swapaxes(link_R_imu, -1, -2))
         computed = joint_validity(usable)
-        local[~computed] = self._last_local[~computed]
-        self._last_local[computed] = local[computed]
-        pose = matrix_to_axis_angle(local)
+        pose[~computed] = self._last_pose[~computed]
+        self._last_pose[computed] = pose[computed]
 
         tracked = tracker_pose is not None and tracker_pose.valid
         world_p_wrist = self.wrist_position(tracker_pose) if tracked else self._rest_wrist
@@ -136,7 +135,7 @@ class HandTracker:
             clock_offset_ns=frame.clock_offset_ns,
             pose=pose,
             betas=self.profile.betas,
-            world_q_wrist=matrix_to_quat(local[0]),
+            world_q_wrist=axis_angle_to_quat(pose[0]),
             world_p_wrist=np.asarray(world_p_wrist, dtype=float),
             keypoints=keypoints,
             joint_valid=computed & joint_validity(frame.fresh & usable),
