@@ -20,7 +20,7 @@ Everything is solved as one robust (soft-L1) least-squares problem.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -54,7 +54,7 @@ class PoseSolverOptions:
     """Finger-pose imprecision in the reference holds."""
     hinge_sigma: float = np.deg2rad(2.5)
     """Twist/spread of a near-hinge joint during the functional motion."""
-    mcp_twist_sigma: float = np.deg2rad(4.0)
+    mcp_twist_sigma: float = np.deg2rad(2.5)
     limit_sigma: float = np.deg2rad(2.0)
     mounting_sigma: float = np.deg2rad(15.0)
     """Prior on the installation error around the nominal mounting."""
@@ -66,6 +66,14 @@ class PoseSolverOptions:
     shared_heading: bool = False
     """One heading for all IMUs (a single shared ``A``, the original paper's model) instead of one per IMU."""
     max_functional_samples: int = 32
+    """Functional-motion frames used, chosen to be far apart in joint space."""
+    loss_scale: float = 1.0
+    """Residual (in σ) where the soft-L1 loss turns from quadratic to linear."""
+    joint_holds: bool | None = None
+    """Hold residuals per joint (each IMU against its parent; the wrist IMU against the hand) rather than per
+    link against the hand. The user's imprecision is per joint, so per-link residuals along a finger are
+    correlated and grow distally; per joint they are independent. None: per joint when the functional
+    motion and the priors are used (the three poses alone then leave the solution poorly pinned)."""
 
 
 @dataclass(frozen=True)
@@ -78,7 +86,8 @@ class PoseCalibration:
         link_R_imu: ``(16, 3, 3)`` installation ``C_i`` per IMU.
         heading_rad: ``(16,)`` heading of each IMU world about the vertical, rad.
         model_R_hand_poses: ``(3, 3, 3)`` estimated hand orientation in the rest, x- and y-poses.
-        hold_residual_rad: ``(3, 16)`` geodesic residual per pose and IMU, rad.
+        hold_residual_rad: ``(3, 16)`` geodesic residual per pose and IMU, rad: against its parent IMU with
+            per-joint hold residuals, else against the hand (the wrist IMU always against the hand).
         hinge_residual_rad: ``(16,)`` RMS twist/spread residual of each joint over the functional motion, rad (NaN if unused).
         cost: Final least-squares cost.
         iterations: Function evaluations used.
@@ -230,6 +239,8 @@ class _Problem:
         self.holds_R = holds_R  # (3, 16, 3, 3)
         self.functional_R = functional_R  # (T, 16, 3, 3) or None
         self.hand = hand
+        if options.joint_holds is None:
+            options = replace(options, joint_holds=functional_R is not None and options.use_priors)
         self.opt = options
         self.C0 = C0  # (16, 3, 3) initial installation
         self.P0 = P0  # (3, 3, 3) initial pose rotations
@@ -306,6 +317,13 @@ class _Problem:
         o = self.opt
         hold, PC = self.hold_residuals(A, C, P)
         extra["hold"] = (hold, PC)
+        if o.joint_holds:
+            link = A[None] @ self.holds_R @ np.swapaxes(C, -1, -2)[None]  # (3, 16, 3, 3)
+            parent = link[:, self.parents]
+            local = np.swapaxes(parent, -1, -2) @ link[:, self.joints]
+            hold = hold.copy()
+            hold[:, 1:] = _log(local)
+            extra["joint_hold"] = (hold[:, 1:], parent, local)
         parts = [hold.ravel() / o.hold_sigma]
         if self.functional_R is not None:
             hinge, mcp, excess, aux = self.functional_terms(A, C)
@@ -352,6 +370,19 @@ class _Problem:
         for k in range(3):
             n = len(pose_cols[k])
             J[r3[k][..., None], pose_cols[k]] = d_p[k, :, :, :n]
+        if o.joint_holds:
+            # Joint residual Log(parentᵀ child): child C → local·Exp(−δ), parent C → Exp(δ)·local,
+            # child heading → Exp(parentᵀ up dh)·local, the parent's the opposite.
+            r_joint, parent, local = extra["joint_hold"]
+            Jinv = _inv_left_jacobian(r_joint) / o.hold_sigma  # (3, 15, 3, 3)
+            rj = r3[:, 1:]
+            J[rj] = 0.0
+            J[rj[..., None], c_cols[self.joints][None, :, None, :]] = -Jinv @ local @ J_c[self.joints]
+            J[rj[..., None], c_cols[self.parents][None, :, None, :]] = Jinv @ J_c[self.parents]
+            if not o.shared_heading:
+                d_hj = (Jinv @ (np.swapaxes(parent, -1, -2) @ _UP)[..., None])[..., 0]
+                J[rj, self.joints[None, :, None]] = d_hj
+                J[rj, self.parents[None, :, None]] = -d_hj
         row = 3 * NUM_IMUS * 3
 
         if self.functional_R is not None:
@@ -425,11 +456,23 @@ def _initial_guess(holds_R: np.ndarray, hand: HandSide) -> tuple[np.ndarray, np.
 
 
 def _select_functional(functional_R: np.ndarray, max_samples: int) -> np.ndarray:
-    """Up to ``max_samples`` frames spread over the motion (the most informative: distinct poses)."""
+    """Up to ``max_samples`` of the ``(T, 16, 3, 3)`` frames, far apart in joint space.
+
+    Greedy farthest-point selection on the IMUs' parent-relative rotations (chordal distance):
+    distinct poses carry the hinge information, while frames evenly spaced in time
+    over-weight the slow, repeated parts of the motion.
+    """
     if len(functional_R) <= max_samples:
         return functional_R
-    idx = np.linspace(0, len(functional_R) - 1, max_samples).round().astype(int)
-    return functional_R[idx]
+    relative = np.swapaxes(functional_R[:, JOINT_PARENTS[1:]], -1, -2) @ functional_R[:, 1:]
+    feature = relative.reshape(len(relative), -1)
+    chosen = [0]
+    dist = np.sum((feature - feature[0]) ** 2, axis=1)
+    for _ in range(max_samples - 1):
+        k = int(np.argmax(dist))
+        chosen.append(k)
+        dist = np.minimum(dist, np.sum((feature - feature[k]) ** 2, axis=1))
+    return functional_R[np.sort(chosen)]
 
 
 def solve_pose_calibration(
@@ -465,9 +508,10 @@ def solve_pose_calibration(
     problem = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
     x0 = np.zeros(problem.n_params)
     x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
-    result = robust_least_squares(problem.residuals, problem.jacobian, x0, max_iterations=40, ftol=1e-6, xtol=1e-6)
+    result = robust_least_squares(problem.residuals, problem.jacobian, x0, scale=options.loss_scale, max_iterations=40, ftol=1e-6, xtol=1e-6)
     A, C, P = problem.unpack(result.x)
-    hold_res = np.linalg.norm(problem.hold_residuals(A, C, P)[0], axis=-1)
+    n_hold = 3 * NUM_IMUS * 3
+    hold_res = np.linalg.norm(problem.residuals(result.x)[:n_hold].reshape(3, NUM_IMUS, 3), axis=-1) * options.hold_sigma
     hinge_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
         hinge = problem.functional_terms(A, C)[0]
