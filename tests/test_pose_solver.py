@@ -5,13 +5,18 @@ import pytest
 
 from fsglove_sdk.calibration.pose_solver import (
     PoseSolverOptions,
+    _initial_guess,
+    _Problem,
+    _select_functional,
     link_rotations_from_imus,
     solve_pose_calibration,
 )
+from fsglove_sdk.calibration.robust_lm import robust_least_squares, soft_l1_cost
+from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.calibration.so3_mean import robust_mean_quat
 from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, link_rotations, nominal_joint_frames, pose_from_link_rotations
 from fsglove_sdk.mounting import MODEL_R_IMUWORLD_NOMINAL, model_R_imuworld, nominal_link_R_imu
-from fsglove_sdk.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_quat, quat_angle, quat_multiply
+from fsglove_sdk.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_quat, quat_angle, quat_multiply, quat_to_matrix
 
 
 def _scene(hand, seed=0, samples=200):
@@ -34,9 +39,10 @@ def _scene(hand, seed=0, samples=200):
 
 
 @pytest.mark.parametrize("hand", ["right", "left"])
-def test_recovers_alignment_and_installation_exactly_from_noise_free_data(hand):
+@pytest.mark.parametrize("joint_holds", [False, True])
+def test_recovers_alignment_and_installation_exactly_from_noise_free_data(hand, joint_holds):
     frames, A, C, holds, readings, pose = _scene(hand)
-    cal = solve_pose_calibration(holds, frames, hand, readings, PoseSolverOptions(use_priors=False))
+    cal = solve_pose_calibration(holds, frames, hand, readings, PoseSolverOptions(use_priors=False, joint_holds=joint_holds))
     c_err = quat_angle(matrix_to_quat(cal.link_R_imu), matrix_to_quat(C))
     a_err = quat_angle(matrix_to_quat(cal.model_R_imuworld), matrix_to_quat(A))
     assert np.rad2deg(c_err).max() < 1e-3
@@ -74,3 +80,66 @@ def test_robust_mean_ignores_outliers_and_sign():
     mean = robust_mean_quat(q)
     assert np.rad2deg(quat_angle(mean.quat, center)) < 0.2
     assert np.rad2deg(mean.spread_rad) == pytest.approx(0.5 * np.sqrt(3), rel=0.25)
+
+
+@pytest.mark.parametrize("hand", ["right", "left"])
+@pytest.mark.parametrize(
+    "options",
+    [PoseSolverOptions(), PoseSolverOptions(joint_holds=False), PoseSolverOptions(shared_heading=True), PoseSolverOptions(use_priors=False)],
+    ids=["joint-holds", "link-holds", "shared-heading", "no-priors"],
+)
+def test_analytic_jacobian_matches_finite_differences(hand, options):
+    frames, _, _, holds, readings, _ = _scene(hand, samples=12)
+    side = HandSide.parse(hand)
+    holds_R = quat_to_matrix(holds)
+    h0, C0, P0 = _initial_guess(holds_R, side)
+    problem = _Problem(holds_R, quat_to_matrix(readings), frames, side, options, C0, P0)
+    rng = np.random.default_rng(4)
+    # Away from the solution (residuals of tens of degrees, joints past their limits).
+    x = rng.normal(0.0, 0.2, problem.n_params)
+    x[:16] += h0
+    J = problem.jacobian(x)
+    numeric = np.empty_like(J)
+    for k in range(problem.n_params):
+        e = np.zeros_like(x)
+        e[k] = 1e-6
+        numeric[:, k] = (problem.residuals(x + e) - problem.residuals(x - e)) / 2e-6
+    assert J.shape == (len(problem.residuals(x)), problem.n_params)
+    assert np.abs(numeric).max() > 10.0
+    np.testing.assert_allclose(J, numeric, atol=1e-6)
+
+
+def test_robust_least_squares_matches_scipy_soft_l1_with_outliers():
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 3.0, 60)
+    y = 2.0 * np.exp(-0.7 * t) + 0.3 + rng.normal(0.0, 0.02, t.size)
+    y[::9] += 1.5  # outliers that plain least squares would follow
+
+    def fun(p):
+        return (p[0] * np.exp(-p[1] * t) + p[2] - y) / 0.05
+
+    def jac(p):
+        e = np.exp(-p[1] * t)
+        return np.stack([e, -p[0] * t * e, np.ones_like(t)], axis=1) / 0.05
+
+    ours = robust_least_squares(fun, jac, np.array([1.0, 1.0, 0.0]), ftol=1e-12, xtol=1e-12)
+    ref = least_squares(fun, [1.0, 1.0, 0.0], jac=jac, loss="soft_l1", ftol=1e-12, xtol=1e-12, gtol=1e-12)
+    np.testing.assert_allclose(ours.x, ref.x, atol=1e-6)
+    assert ours.cost == pytest.approx(ref.cost, rel=1e-9)
+    assert soft_l1_cost(fun(ours.x)) == pytest.approx(ours.cost)
+    assert np.abs(ours.x - [2.0, 0.7, 0.3]).max() < 0.05  # the outliers did not pull it
+
+
+def test_functional_samples_are_the_distinct_poses():
+    rng = np.random.default_rng(6)
+    distinct = axis_angle_to_matrix(rng.normal(0.0, 0.8, (8, 16, 3)))
+    # Each pose held for a long, uneven time: even spacing in time would miss the short ones.
+    counts = np.array([120, 2, 60, 3, 90, 2, 40, 1])
+    motion = np.repeat(distinct, counts, axis=0)
+    picked = _select_functional(motion, 8)
+    assert len(picked) == 8
+    for R in distinct:
+        assert np.min(np.abs(picked - R).max(axis=(1, 2, 3))) < 1e-12
+    assert len(_select_functional(motion[:5], 8)) == 5
