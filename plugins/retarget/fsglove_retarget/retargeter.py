@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 
 from fsglove_sdk.datamodel import HandSide
@@ -50,7 +51,8 @@ class RetargetOptions:
     """Tuning of the retargeter.
 
     Attributes:
-        iterations: IK iterations per frame (warm started).
+        iterations: Most IK iterations per frame (warm started).
+        converged_rad: Stop iterating once no joint moved more than this in an iteration, rad.
         position_cost: Fingertip position task cost (per metre of error).
         pinch_cost: Cost of the thumb-to-finger tip task at full pinch (per metre).
         pinch_release: Fraction of the pinching tips' own position cost dropped at full pinch.
@@ -65,7 +67,8 @@ class RetargetOptions:
         solver: QP solver for ``mink.solve_ik``.
     """
 
-    iterations: int = 3
+    iterations: int = 2
+    converged_rad: float = 1e-3
     position_cost: float = 1.0
     pinch_cost: float = 10.0
     pinch_release: float = 0.97
@@ -216,6 +219,11 @@ class MinkRetargeter(Retargeter):
                                               position_cost=0.0, orientation_cost=0.0)  # fmt: skip
                 task.set_target(mink.SE3.identity())
                 self._pinch_tasks[f.name] = task
+        self._quat = np.empty(4)
+        self._costs: dict[int, float] = {}
+        order = self.config.hardware_joints or self.hand.joint_names
+        index = {n: i for i, n in enumerate(self.hand.joint_names)}
+        self._hardware_index = np.array([index[n] for n in order], dtype=int)
         self.reset()
 
     def joint_names(self) -> list[str]:
@@ -270,7 +278,7 @@ class MinkRetargeter(Retargeter):
 
     def _held(self, frame_time_ns: int, message: str, valid_input: bool, solver_ok: bool) -> RetargetResult:
         diag = RetargetDiagnostics({f: float("nan") for f in self._tasks}, {}, {}, self._limit_hits(self._last), valid_input, solver_ok, message)
-        return RetargetResult(frame_time_ns, self.hand.joint_names, self._last.copy(), self.hand.hardware_vector(self._last),
+        return RetargetResult(frame_time_ns, self.hand.joint_names, self._last.copy(), self._hardware(self._last),
                               {f: t.copy() for f, t in self._last_targets.items()}, diag)  # fmt: skip
 
     def _limit_hits(self, q: np.ndarray) -> tuple[str, ...]:
@@ -324,24 +332,36 @@ class MinkRetargeter(Retargeter):
             return self._held(t_ns, "keypoints, wrist rotation, pose or betas not finite (or keypoints not (21, 3))", False, True)
         targets, weights, distances = self.targets(frame)
         geo = self._geo
+        data = self._conf.data
         thumb_w = max(weights.values(), default=0.0)
+        world_targets = {name: geo.world_R_palm @ t + geo.world_p_palm for name, t in targets.items()}
         for name, task in self._tasks.items():
-            task.set_target(mink.SE3.from_translation(geo.world_R_palm @ targets[name] + geo.world_p_palm))
+            # Position only: the target takes the tip's current orientation, so the SE(3) error (whose
+            # translation part mixes in the rotation error) is the plain position error.
+            mujoco.mju_mat2Quat(self._quat, data.site_xmat[self.hand.tip_sites[name]])
+            task.set_target(mink.SE3(np.concatenate([self._quat, world_targets[name]])))
             # A pinch hands the two tips over to the relative task: the robot's pinch point is
             # wherever its tips can meet, not the scaled human one.
             w = thumb_w if name == self._thumb else weights.get(name, 0.0)
-            task.set_position_cost(self.options.position_cost * (1.0 - self.options.pinch_release * w))
+            self._set_cost(task, self.options.position_cost * (1.0 - self.options.pinch_release * w))
         tasks = list(self._task_list)
         for name, w in weights.items():
             if w > 0.0:
-                self._pinch_tasks[name].set_position_cost(self.options.pinch_cost * w)
-                tasks.append(self._pinch_tasks[name])
+                task = self._pinch_tasks[name]
+                thumb_R = data.site_xmat[self.hand.tip_sites[self._thumb]].reshape(3, 3)
+                finger_R = data.site_xmat[self.hand.tip_sites[name]].reshape(3, 3)
+                mujoco.mju_mat2Quat(self._quat, (finger_R.T @ thumb_R).ravel())
+                task.set_target(mink.SE3(np.concatenate([self._quat, np.zeros(3)])))
+                self._set_cost(task, self.options.pinch_cost * w)
+                tasks.append(task)
         ok = True
         try:
             for _ in range(self.options.iterations):
                 v = mink.solve_ik(self._conf, tasks, _DT, self.options.solver, damping=self.options.damping,
                                   limits=self._limits, constraints=self._constraints)  # fmt: skip
                 self._conf.integrate_inplace(v, _DT)
+                if np.abs(v).max() * _DT < self.options.converged_rad:
+                    break
         except mink.NoSolutionFound:
             ok = False
             self.solver_failures += 1
@@ -352,13 +372,18 @@ class MinkRetargeter(Retargeter):
             self._conf.update(self.hand.qpos_from_named(q))
         self._last = q
         self._last_targets = targets
-        data = self._conf.data
-        errors = {}
-        for name, sid in self.hand.tip_sites.items():
-            world_p = geo.world_R_palm @ targets[name] + geo.world_p_palm
-            errors[name] = float(np.linalg.norm(data.site_xpos[sid] - world_p))
+        errors = {name: float(np.linalg.norm(data.site_xpos[sid] - world_targets[name])) for name, sid in self.hand.tip_sites.items()}
         diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held")
-        return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self.hand.hardware_vector(q), targets, diag)
+        return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self._hardware(q), targets, diag)
+
+    def _set_cost(self, task: "mink.FrameTask | mink.RelativeFrameTask", cost: float) -> None:
+        # Setting a cost rebuilds the task's weight arrays: only do it when the cost changes.
+        if self._costs.get(id(task)) != cost:
+            task.set_position_cost(cost)
+            self._costs[id(task)] = cost
+
+    def _hardware(self, q: np.ndarray) -> np.ndarray:
+        return q[self._hardware_index] + self.config.hardware_offset
 
     def canonical_targets(self, result: RetargetResult) -> dict[str, np.ndarray]:
         """``result``'s tip targets in the robot's canonical palm frame (forward, across, normal), m.
