@@ -1,45 +1,79 @@
 """``fsglove retarget``: hand frames → robot joint commands (the ``fsglove-retarget`` plugin).
 
-Offline: ``fsglove retarget rec.npz --robot leap_right -o out.npz|.csv|.mcap``.
+Offline: ``fsglove retarget rec.mcap --robot leap_right -o out.npz|.csv|.mcap`` (an ``fsglove record``
+file, played through the ``replay`` source; its stored calibration profile unless ``--profile``), or a
+hand-frame ``rec.npz``.
 Live: ``fsglove retarget --source sim --profile me.json --robot leap_right --udp 127.0.0.1:9870``.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("retarget", help="retarget hand frames onto a robot hand (LEAP or a URDF hand)")
-    p.add_argument("input", nargs="?", help="hand-frame recording (.npz) to retarget offline")
+    p.add_argument("input", nargs="?", help="recording to retarget offline: fsglove record .mcap, or hand-frame .npz")
     p.add_argument("--robot", default="leap_right", help="leap_right, leap_left, or a robot config .toml (default leap_right)")
     p.add_argument("-o", "--output", help="offline output: .npz, .csv or .mcap")
     p.add_argument("--source", help="live glove source (e.g. sim, serial:glove.toml)")
-    p.add_argument("--profile", help="calibration profile JSON for the live source")
+    p.add_argument("--profile", help="calibration profile JSON (live source; overrides an .mcap recording's own)")
+    p.add_argument("--hand", choices=("right", "left"), help="offline .mcap: which recorded hand (default: the first)")
     p.add_argument("--udp", metavar="HOST:PORT", help="live: send each command as JSON over UDP")
     p.add_argument("--frames", type=int, default=0, help="live: stop after this many frames (0: until closed)")
     p.set_defaults(func=run)
 
 
+def _recorded_frames(args: argparse.Namespace, CliError) -> tuple[object, int | None]:
+    """Hand frames of an .mcap recording (through the replay source) and their count if known."""
+    from fsglove_retarget.recording import open_recorded_glove
+
+    from fsglove_sdk.calibration.profile import ProfileError, load_profile
+    from fsglove_sdk.registry import PluginError
+
+    try:
+        profile = load_profile(args.profile) if args.profile else None
+        recorded = open_recorded_glove(args.input, args.hand, profile)
+    except PluginError as exc:
+        raise CliError(f"{args.input}: reading MCAP needs the replay source of the fsglove-exporters plugin ({exc})") from None
+    except (ProfileError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+
+    def frames():
+        with recorded.source:
+            yield from recorded.hand_frames()
+
+    return frames(), recorded.total_frames
+
+
 def _offline(args: argparse.Namespace, retargeter, CliError) -> int:
-    from fsglove_retarget.outputs import write_results
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from fsglove_retarget.outputs import OUTPUT_SUFFIXES, write_results
     from fsglove_retarget.recording import load_hand_frames
 
-    if not args.output:
-        raise CliError("offline retargeting needs -o OUTPUT (.npz, .csv or .mcap)")
+    if not args.output or not args.output.endswith(OUTPUT_SUFFIXES):
+        raise CliError(f"offline retargeting needs -o OUTPUT ending in {', '.join(OUTPUT_SUFFIXES)}, got {args.output!r}")
     if args.input.endswith(".mcap"):
-        raise CliError(f"{args.input}: reading MCAP recordings is not supported yet; export the hand frames to .npz")
-    try:
-        frames = load_hand_frames(args.input)
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+        frames, total = _recorded_frames(args, CliError)
+    else:
+        try:
+            frames = load_hand_frames(args.input)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        total = len(frames)
     results = []
-    for i, frame in enumerate(frames, 1):
-        results.append(retargeter.step(frame))
-        if i % 100 == 0 or i == len(frames):
-            print(f"\rretarget {i}/{len(frames)} frames", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()) as bar:
+        task = bar.add_task(f"retarget → {retargeter.config.name}", total=total)
+        try:
+            for frame in frames:
+                results.append(retargeter.step(frame))
+                bar.advance(task)
+        except ValueError as exc:  # a damaged recording, found while reading it
+            raise CliError(str(exc)) from None
+        bar.update(task, total=len(results))
+    if not results:
+        raise CliError(f"{args.input}: no frames to retarget")
     try:
         write_results(args.output, retargeter.config.name, results)
     except ValueError as exc:

@@ -1,19 +1,25 @@
-"""Hand-frame recordings as ``.npz`` arrays (the offline retarget input).
+"""Offline retarget inputs: hand-frame ``.npz`` arrays, and ``fsglove record`` MCAP files via the replay source.
 
-Keys: ``hand`` ("right"/"left"), ``betas`` ``(S,)``, ``times_ns`` ``(T,)`` int64,
+``.npz`` keys: ``hand`` ("right"/"left"), ``betas`` ``(S,)``, ``times_ns`` ``(T,)`` int64,
 ``pose`` ``(T, 16, 3)``, ``keypoints`` ``(T, 21, 3)`` m, ``world_q_wrist`` ``(T, 4)`` w,x,y,z,
 ``world_p_wrist`` ``(T, 3)`` m.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import HandSide
-from fsglove_sdk.hand_stream import HandFrame
+from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand.model_data import HandModelData
+from fsglove_sdk.hand_stream import HandFrame, HandTracker
+from fsglove_sdk.plugin_api import Source
+from fsglove_sdk.sources import open_source
 
 _SHAPES = {"pose": (16, 3), "keypoints": (21, 3), "world_q_wrist": (4,), "world_p_wrist": (3,)}
 
@@ -51,3 +57,68 @@ def load_hand_frames(path: str | Path) -> list[HandFrame]:
                   keypoints=arrays["keypoints"][i], joint_valid=np.ones(16, dtype=bool))
         for i in range(n)
     ]  # fmt: skip
+
+
+@dataclass
+class RecordedGlove:
+    """An MCAP recording opened as a glove source (the ``replay`` source), ready to calibrate.
+
+    Attributes:
+        source: The replay source (close it when done; it is a context manager).
+        hand: The hand it plays.
+        profile: Calibration profile: the one given, else the one stored in the recording.
+        total_frames: Glove frames in the file (all hands) when its summary says, else ``None``.
+    """
+
+    source: Source
+    hand: HandSide
+    profile: CalibrationProfile
+    total_frames: int | None
+
+    def hand_frames(self, model: HandModelData | None = None) -> Iterator[HandFrame]:
+        """Calibrated hand frames of the recording, as fast as they compute."""
+        tracker = HandTracker(self.profile, model or load_hand_model(self.hand))
+        return tracker.stream(self.source.frames())
+
+
+def _source_profiles(source: Source) -> dict[HandSide, CalibrationProfile]:
+    # Through the source only (never the recorder plugin's package): a ``profiles()`` method, or the
+    # ``recording`` it plays with one; a source exposing neither has no profiles to offer.
+    for owner in (source, getattr(source, "recording", None)):
+        profiles = getattr(owner, "profiles", None)
+        if callable(profiles):
+            return dict(profiles())
+    return {}
+
+
+def _source_frame_count(source: Source) -> int | None:
+    for owner in (source, getattr(source, "recording", None)):
+        count = getattr(owner, "glove_frame_count", None)
+        if callable(count):
+            return count()
+    return None
+
+
+def open_recorded_glove(path: str | Path, hand: HandSide | str | None = None, profile: CalibrationProfile | None = None) -> RecordedGlove:
+    """Open an ``fsglove record`` MCAP file through the ``replay`` source (``speed=max``).
+
+    ``hand`` picks a hand (default: the first one recorded); ``profile`` overrides the stored one.
+    ``ValueError`` (or ``PluginError`` when no replay source is installed) names what was wrong.
+    """
+    spec = f"replay:{path},speed=max" + (f",hand={HandSide.parse(hand).value}" if hand is not None else "")
+    source = open_source(spec)
+    try:
+        side = HandSide.parse(getattr(source, "hand", None) or (profile.hand if profile else "right"))
+        if profile is None:
+            stored = _source_profiles(source)
+            if side not in stored:
+                found = ", ".join(sorted(h.value for h in stored)) or "none"
+                raise ValueError(f"{path}: no calibration profile for the {side.value} hand in the recording (found: {found}); pass --profile")
+            profile = stored[side]
+        elif profile.hand is not side:
+            raise ValueError(f"{path}: the profile is for the {profile.hand.value} hand but the recording plays the {side.value} hand; pass --hand")
+        total = _source_frame_count(source)
+    except BaseException:
+        source.close()
+        raise
+    return RecordedGlove(source, side, profile, total)
