@@ -53,8 +53,9 @@ def test_mcap_recording_retargets_like_ground_truth(tmp_path: Path, takes, side:
     assert np.all(q >= rt.hand.lower - 1e-9) and np.all(q <= rt.hand.upper + 1e-9)
     truth = _truth_tips(side, takes[side], rt)
     err = np.array([[np.linalg.norm(tip_positions(rt.hand, qi)[f] - t[f]) for f in t] for qi, t in zip(q, truth)])
-    # The recording is calibrated with its stored (true) profile: the robot follows the true motion.
-    assert np.percentile(err, 95) < 2e-3, np.percentile(err, 95)
+    # Ideal IMUs and the stored (true) profile: the calibrated stream is the true motion, so the
+    # robot's tips match retargeting it directly to within 0.1 mm.
+    assert err.max() < 1e-4, err.max()
 
 
 def test_mcap_to_csv_with_profile_file_and_missing_profile_error(tmp_path: Path, takes, capsys) -> None:
