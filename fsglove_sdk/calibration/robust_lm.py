@@ -38,6 +38,22 @@ def soft_l1_cost(f: np.ndarray, scale: float = 1.0) -> float:
     return float(scale**2 * np.sum(s / (np.sqrt(1.0 + s) + 1.0)))
 
 
+def _weighted_gram(J: np.ndarray, f: np.ndarray, weight: np.ndarray, block: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    """``JᵀWJ`` ``(n, n)`` and ``JᵀWf`` ``(n,)`` summed over blocks of ``block`` rows.
+
+    Each block's product is below OpenBLAS's threading threshold, so it runs on the calling
+    thread: one threaded ``JᵀJ`` on a busy two-core machine was measured ~10× slower.
+    """
+    root = np.sqrt(weight)[:, None]
+    M = np.concatenate([J * root, f[:, None] * root], axis=1)
+    pad = (-len(M)) % block
+    if pad:
+        M = np.concatenate([M, np.zeros((pad, M.shape[1]))])
+    B = M.reshape(-1, block, M.shape[1])
+    G = (np.swapaxes(B, 1, 2) @ B).sum(axis=0)
+    return G[:-1, :-1], G[:-1, -1]
+
+
 def robust_least_squares(
     fun: Callable[[np.ndarray], np.ndarray],
     jac: Callable[[np.ndarray], np.ndarray],
@@ -71,10 +87,9 @@ def robust_least_squares(
         J = jac(x)
         iterations += 1
         weight = 1.0 / np.sqrt(1.0 + (f / scale) ** 2)
-        g = J.T @ (weight * f)
+        H, g = _weighted_gram(J, f, weight)
         if np.max(np.abs(g)) < gtol:
             break
-        H = (J * weight[:, None]).T @ J
         diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
         accepted = False
         for _ in range(12):
