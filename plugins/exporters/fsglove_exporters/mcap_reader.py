@@ -197,8 +197,8 @@ class Recording:
             counts[m.topic] = counts.get(m.topic, 0) + 1
         return counts
 
-    def glove_frame_count(self) -> int | None:
-        """Glove frames in the file from its summary statistics; ``None`` when truncated (no summary)."""
+    def glove_frame_count(self, hand: HandSide | str | None = None) -> int | None:
+        """Glove frames in the file (of ``hand``, or all) from its summary statistics; ``None`` when truncated."""
         if self.truncated:
             return None
         from mcap.reader import make_reader
@@ -210,6 +210,8 @@ class Recording:
                 raise RecordingError(f"{self.path}: unreadable summary section: {type(exc).__name__}: {exc}") from None
         if summary is None or summary.statistics is None:
             return None
+        topic = None if hand is None else f"/glove/{HandSide.parse(hand).value}/imu"
         ids = {cid for cid, ch in summary.channels.items() if summary.schemas.get(ch.schema_id) is not None
-               and summary.schemas[ch.schema_id].name == GLOVE_FRAME_SCHEMA_NAME}  # fmt: skip
+               and summary.schemas[ch.schema_id].name == GLOVE_FRAME_SCHEMA_NAME
+               and (topic is None or ch.topic == topic)}  # fmt: skip
         return sum(n for cid, n in summary.statistics.channel_message_counts.items() if cid in ids)

@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuHealth
 from fsglove_sdk.plugin_api import Source
 
@@ -92,6 +93,14 @@ class ReplaySource(Source):
                 yield frame
             if not self.loop or first_ns is None:
                 return
+
+    def profiles(self) -> dict[HandSide, CalibrationProfile]:
+        """The calibration profiles stored in the recording, by hand."""
+        return self.recording.profiles()
+
+    def glove_frame_count(self) -> int | None:
+        """Frames this source will play (one pass), ``None`` when the file has no summary."""
+        return self.recording.glove_frame_count(self.hand)
 
     def health(self) -> list[ImuHealth]:
         """Samples replayed per IMU."""

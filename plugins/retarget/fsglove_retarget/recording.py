@@ -82,21 +82,15 @@ class RecordedGlove:
 
 
 def _source_profiles(source: Source) -> dict[HandSide, CalibrationProfile]:
-    # Through the source only (never the recorder plugin's package): a ``profiles()`` method, or the
-    # ``recording`` it plays with one; a source exposing neither has no profiles to offer.
-    for owner in (source, getattr(source, "recording", None)):
-        profiles = getattr(owner, "profiles", None)
-        if callable(profiles):
-            return dict(profiles())
-    return {}
+    # Through the source only (never the recorder plugin's package): a replay source offers the
+    # profiles stored with the recording; other sources have none.
+    profiles = getattr(source, "profiles", None)
+    return dict(profiles()) if callable(profiles) else {}
 
 
 def _source_frame_count(source: Source) -> int | None:
-    for owner in (source, getattr(source, "recording", None)):
-        count = getattr(owner, "glove_frame_count", None)
-        if callable(count):
-            return count()
-    return None
+    count = getattr(source, "glove_frame_count", None)
+    return count() if callable(count) else None
 
 
 def open_recorded_glove(path: str | Path, hand: HandSide | str | None = None, profile: CalibrationProfile | None = None) -> RecordedGlove:
