@@ -59,8 +59,8 @@ def test_shared_heading_baseline_uses_one_heading(small):
 def test_full_cohort_accuracy(model):
     rows = _cohort(model, seeds=range(20), seconds=60.0, eval_every=5)
     ours = rows["ours"]["joint_deg"]
-    # Issue targets: mean ≤ 2.0° (measured 2.3°, not met: the bound guards against regressions), p95 ≤ 5°.
-    assert ours.mean() <= 2.6 and np.percentile(ours, 95) <= 5.0
+    # Issue targets: mean ≤ 2.0° (measured 2.05°, not quite met: the bound guards against regressions), p95 ≤ 5°.
+    assert ours.mean() <= 2.3 and np.percentile(ours, 95) <= 5.0
     assert ours.mean() < 0.7 * rows["three-pose only"]["joint_deg"].mean()
     assert rows["ours"]["pinch_mm"].mean() <= 8.0
     assert rows["ours"]["mesh_mm"].mean() <= 4.0
