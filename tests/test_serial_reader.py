@@ -94,8 +94,9 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     ptys = [PtyPair() for _ in range(NUM_IMUS)]
     try:
         # A generous latency: on a loaded 2-core machine a reader thread can starve for
-        # tens of ms, and only a stalled stream waits for it (lost samples do not).
-        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=60.0))
+        # tens of ms (once seen beyond 60 ms), and only a stalled stream waits for it (lost
+        # samples do not).
+        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
         assert wait_for(lambda: all(h.connected for h in source.health()))
         writer = TickWriter(ptys, imus, bases, n_ticks, skip, corrupt)
         writer.start()

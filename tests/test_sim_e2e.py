@@ -23,15 +23,14 @@ def run():
 
 
 def _match(frames, truth):
-    """Emitted frame → ground-truth tick, by time; each tick matched at most once."""
+    """Emitted frame → ground-truth tick, by the device timestamp of its fresh samples (exact)."""
     gt = truth.arrays()
-    times = gt["host_time_ns"]
-    period = 1e9 / RATE_HZ
+    tick_of = {(k, int(ms)): i for i, stamps in enumerate(gt["device_time_ms"]) for k, ms in enumerate(stamps)}
     pairs = []
     for frame in frames:
-        i = int(np.argmin(np.abs(times - frame.frame_time_ns)))
-        if abs(times[i] - frame.frame_time_ns) <= period / 2:
-            pairs.append((frame, i))
+        ticks = {tick_of.get((int(k), frame.samples[k].device_time_ns // 1_000_000)) for k in np.flatnonzero(frame.fresh)}
+        if len(ticks) == 1 and None not in ticks:
+            pairs.append((frame, ticks.pop()))
     return pairs, gt
 
 
