@@ -84,6 +84,14 @@ def test_plugins_command_lists_errors(plugin_dists, capsys):
     assert "good-exporter" in out and "needs libfoo" in out
 
 
-def test_builtin_sources_are_registered():
-    names = {i.name for i in discover("fsglove.sources")}
-    assert {"sim", "serial"} <= names
+def test_every_shipped_plugin_loads():
+    infos = discover()
+    broken = {i.name: i.error for i in infos if not i.ok}
+    assert not broken
+    by_group = {}
+    for info in infos:
+        by_group.setdefault(info.group, set()).add(info.name)
+    assert {"sim", "serial", "grpc", "fsglove-v0", "replay"} <= by_group["fsglove.sources"]
+    assert {"natnet", "udp-json", "sim", "replay"} <= by_group["fsglove.trackers"]
+    assert {"mcap", "bvh", "openvr"} <= by_group["fsglove.exporters"]
+    assert {"mink"} <= by_group["fsglove.retargeters"]
