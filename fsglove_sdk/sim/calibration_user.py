@@ -176,15 +176,8 @@ def calibration_then_free_motion(
     rate_hz: float = 100.0,
 ) -> tuple[Motion, CalibrationPerformance]:
     """A calibration performance followed by ``free_s`` seconds of random use (one clock)."""
-    from fsglove_sdk.sim.motion import MotionSpec, generate_motion, join
-
-    rng = np.random.default_rng(seed)
-    performance = perform_calibration(model, betas, rng, spec, rate_hz)
-    free = generate_motion(
-        MotionSpec(duration_s=free_s, rate_hz=rate_hz), rng, model.hand, performance.frames,
-        start_angles=performance.motion.angles[-1], start_position=performance.motion.wrist_position[-1],
-    )  # fmt: skip
-    return join([performance.motion, free], rate_hz), performance
+    motion, _, performance = session_motion(model, betas, seed, free_s, spec, rate_hz, held_out_pinches=False)
+    return motion, performance
 
 
 def subject_betas(seed: int, num_betas: int = 10) -> np.ndarray:
@@ -199,8 +192,9 @@ def session_motion(
     free_s: float,
     spec: UserSpec | None = None,
     rate_hz: float = 100.0,
+    held_out_pinches: bool = True,
 ) -> tuple[Motion, dict[str, tuple[int, int]], CalibrationPerformance]:
-    """Calibration, ``free_s`` seconds of use, then four new (held-out) pinches.
+    """Calibration, ``free_s`` seconds of use, then (optionally) four new, held-out pinches.
 
     Returns the motion, the spans of every step (calibration steps by their session
     names, held-out pinch holds as ``heldout_pinch_<finger>``), and the calibration part.
@@ -216,6 +210,8 @@ def session_motion(
         start_angles=performance.motion.angles[-1], start_position=performance.motion.wrist_position[-1],
     )  # fmt: skip
     spans = dict(performance.spans)
+    if not held_out_pinches:
+        return join([performance.motion, free], rate_hz), spans, performance
     count = len(performance.motion) + len(free)
     pieces = []
     current = free.angles[-1]
