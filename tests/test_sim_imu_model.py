@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from fsglove_sdk.mounting import nominal_link_R_imu
-from fsglove_sdk.rotations import axis_angle_to_matrix, quat_angle, quat_multiply, quat_conjugate, quat_to_matrix, quat_rotate
+from fsglove_sdk.rotations import quat_angle, quat_multiply, quat_conjugate, quat_to_matrix, quat_rotate
 from fsglove_sdk.sim.imu_model import (
     A_NOMINAL,
     EARTH_FIELD_IMUWORLD,
@@ -12,7 +12,7 @@ from fsglove_sdk.sim.imu_model import (
     get_profile,
     model_R_imuworld,
 )
-from fsglove_sdk.sim.motion import FLICK, MotionSpec, generate_motion
+from fsglove_sdk.sim.motion import MotionSpec, generate_motion
 
 RATE = 100.0
 

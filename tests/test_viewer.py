@@ -1,7 +1,6 @@
 """The live viewer without a browser: state machine on simulated calibration frames, what is drawn, the viser server."""
 
 import dataclasses
-import json
 import urllib.request
 
 import numpy as np

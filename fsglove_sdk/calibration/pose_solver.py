@@ -26,7 +26,7 @@ import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, HandSide
 from fsglove_sdk.calibration.robust_lm import robust_least_squares
-from fsglove_sdk.hand.anatomy import JOINT_LIMITS, SPREAD, TWIST, limit_excess
+from fsglove_sdk.hand.anatomy import JOINT_LIMITS
 from fsglove_sdk.hand.model_data import JOINT_PARENTS
 from fsglove_sdk.mounting import model_R_imuworld, nominal_link_R_imu
 from fsglove_sdk.rotations import (

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame
+from fsglove_sdk.datamodel import GloveFrame
 from fsglove_sdk.rotations import quat_angle
 
 
@@ -84,7 +84,3 @@ class StillnessDetector:
             spread_deg=spread,
         )
 
-
-def window_frames(frames: list[GloveFrame]) -> np.ndarray:
-    """``(N, 16, 4)`` quaternions of a list of frames (NaN where an IMU had no sample)."""
-    return np.stack([f.quaternions() for f in frames]) if frames else np.empty((0, NUM_IMUS, 4))
