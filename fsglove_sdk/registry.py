@@ -84,6 +84,15 @@ def _load(ep: metadata.EntryPoint, group: str) -> PluginInfo:
     return PluginInfo(ep.name, group, ep.value, dist, version, obj if not problem else None, problem)
 
 
+def split_spec(spec: str, option: str, example: str) -> tuple[str, str]:
+    """Split a ``--source``/``--tracker`` string ``"name:rest"`` into ``(name, rest)`` (``rest`` may be ``""``)."""
+    spec = spec.strip()
+    if not spec:
+        raise ValueError(f"empty {option}; expected e.g. {example}")
+    name, _, rest = spec.partition(":")
+    return name, rest
+
+
 def discover(group: str | None = None) -> list[PluginInfo]:
     """Every entry point in ``group`` (or in all fsglove groups), loaded and checked."""
     groups = GROUPS if group is None else (group,)

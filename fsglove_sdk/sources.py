@@ -12,16 +12,12 @@ The text before the first ``:`` names a plugin in the ``fsglove.sources`` group
 from __future__ import annotations
 
 from fsglove_sdk.plugin_api import GROUP_SOURCES, Source
-from fsglove_sdk.registry import PluginError, load
+from fsglove_sdk.registry import PluginError, load, split_spec
 
 
 def parse_source_spec(spec: str) -> tuple[str, str]:
     """Split ``"name:rest"`` into ``(name, rest)``; ``rest`` is ``""`` when there is no colon."""
-    spec = spec.strip()
-    if not spec:
-        raise ValueError("empty --source; expected e.g. 'sim' or 'serial:glove.toml'")
-    name, _, rest = spec.partition(":")
-    return name, rest
+    return split_spec(spec, "--source", "'sim' or 'serial:glove.toml'")
 
 
 def open_source(spec: str) -> Source:

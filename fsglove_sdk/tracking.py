@@ -19,7 +19,7 @@ import numpy as np
 
 from fsglove_sdk.datamodel import GloveFrame, RigidBodyPose, TrackerHealth
 from fsglove_sdk.plugin_api import GROUP_TRACKERS, Tracker
-from fsglove_sdk.registry import PluginError, load
+from fsglove_sdk.registry import PluginError, load, split_spec
 from fsglove_sdk.rotations import quat_conjugate, quat_multiply, quat_normalize, quat_slerp
 
 CLOCKS = ("host", "tracker")
@@ -89,11 +89,7 @@ class HealthCounter:
 
 def parse_tracker_spec(spec: str) -> tuple[str, str]:
     """Split ``"natnet://host:1510"`` into ``("natnet", "//host:1510")`` and ``"replay:f.jsonl"`` likewise."""
-    spec = spec.strip()
-    if not spec:
-        raise ValueError("empty --tracker; expected e.g. 'natnet://127.0.0.1' or 'replay:poses.jsonl'")
-    name, _, rest = spec.partition(":")
-    return name, rest
+    return split_spec(spec, "--tracker", "'natnet://127.0.0.1' or 'replay:poses.jsonl'")
 
 
 def open_tracker(spec: str) -> Tracker:
