@@ -112,8 +112,26 @@ def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
 
 
 def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` from axis-angle ``(..., 3)`` (Rodrigues)."""
-    return quat_to_matrix(axis_angle_to_quat(rotvec))
+    """Rotation matrices ``(..., 3, 3)`` from axis-angle ``(..., 3)``, radians (Rodrigues)."""
+    aa = np.asarray(rotvec, dtype=float)
+    theta2 = np.sum(aa * aa, axis=-1)
+    small = theta2 < 1e-8
+    t2 = np.where(small, 1.0, theta2)
+    theta = np.sqrt(t2)
+    # Series terms keep small angles exact.
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / t2)
+    x, y, z = aa[..., 0], aa[..., 1], aa[..., 2]
+    K = np.zeros(aa.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -z, y
+    K[..., 1, 0], K[..., 1, 2] = z, -x
+    K[..., 2, 0], K[..., 2, 1] = -y, x
+    # K² = v vᵀ − |v|² I, cheaper than the matrix product (this runs per frame).
+    K2 = aa[..., :, None] * aa[..., None, :]
+    K2[..., [0, 1, 2], [0, 1, 2]] -= theta2[..., None]
+    R = a[..., None, None] * K + b[..., None, None] * K2
+    R[..., [0, 1, 2], [0, 1, 2]] += 1.0
+    return R
 
 
 def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:

@@ -11,26 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fsglove_sdk.hand.model_data import KEYPOINT_FROM_JOINT, NUM_JOINTS, HandModelData
-
-
-def rodrigues(aa: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` from axis-angle ``(..., 3)``, radians."""
-    theta2 = np.sum(aa * aa, axis=-1)
-    small = theta2 < 1e-8
-    t2 = np.where(small, 1.0, theta2)
-    theta = np.sqrt(t2)
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / t2)
-    x, y, z = aa[..., 0], aa[..., 1], aa[..., 2]
-    K = np.zeros(aa.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -z, y
-    K[..., 1, 0], K[..., 1, 2] = z, -x
-    K[..., 2, 0], K[..., 2, 1] = -y, x
-    R = a[..., None, None] * K + b[..., None, None] * (K @ K)
-    R[..., 0, 0] += 1.0
-    R[..., 1, 1] += 1.0
-    R[..., 2, 2] += 1.0
-    return R
+from fsglove_sdk.rotations import axis_angle_to_matrix
 
 
 def _fk_levels(parents: np.ndarray) -> list[np.ndarray]:
@@ -105,7 +86,7 @@ class FastHand:
             raise ValueError(f"pose_aa: expected (16, 3) or (B, 16, 3), got {pose.shape}")
         pose = pose.reshape(-1, NUM_JOINTS, 3)
         B = pose.shape[0]
-        R = rodrigues(pose)
+        R = axis_angle_to_matrix(pose)
         world_R = np.empty_like(R)
         joints = np.empty((B, NUM_JOINTS, 3))
         world_R[:, 0] = R[:, 0]

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fsglove_sdk.datamodel import HandSide
-from fsglove_sdk.hand.fast import FastHand, rodrigues
+from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, JOINT_PARENTS, HandModelData
+from fsglove_sdk.rotations import axis_angle_to_matrix
 
 TIP_PARENTS = np.array([FINGER_JOINTS[f][-1] for f in FINGERS])
 """Distal MANO joint carrying each fingertip, ``FINGERS`` order."""
@@ -51,7 +52,7 @@ def shaped_skeleton(model: HandModelData, betas: np.ndarray) -> Skeleton:
 
 def local_rotations(pose: np.ndarray) -> np.ndarray:
     """``(..., 16, 3, 3)`` parent-relative rotations from a ``(..., 16, 3)`` axis-angle pose."""
-    return rodrigues(np.asarray(pose, dtype=float))
+    return axis_angle_to_matrix(pose)
 
 
 def forward_kinematics(skeleton: Skeleton, local_R: np.ndarray, world_p_wrist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ import numpy as np
 
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, KP_TIPS, KP_WRIST, HandModelData
+from fsglove_sdk.rotations import axis_angle_to_matrix
 
 
 FINGER_KEYPOINTS = {finger: (KP_TIPS[i] - 3, KP_TIPS[i] - 2, KP_TIPS[i] - 1, KP_TIPS[i]) for i, finger in enumerate(FINGERS)}
@@ -43,27 +44,6 @@ def quat_matrix(q: np.ndarray) -> np.ndarray:
         [s * (x * y + w * z), 1.0 - s * (x * x + z * z), s * (y * z - w * x)],
         [s * (x * z - w * y), s * (y * z + w * x), 1.0 - s * (x * x + y * y)],
     ])  # fmt: skip
-
-
-def rodrigues(axis_angle: np.ndarray) -> np.ndarray:
-    """``(N, 3, 3)`` rotations of ``(N, 3)`` axis-angle vectors, rad (series near zero)."""
-    v = np.asarray(axis_angle, dtype=float)
-    t2 = np.einsum("ni,ni->n", v, v)
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    safe = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    K = np.zeros((len(v), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -z, y, -x
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = z, -y, x
-    # K² = v vᵀ − |v|² I
-    K2 = v[:, :, None] * v[:, None, :]
-    K2[:, [0, 1, 2], [0, 1, 2]] -= t2[:, None]
-    R = a[:, None, None] * K + b[:, None, None] * K2
-    R[:, [0, 1, 2], [0, 1, 2]] += 1.0
-    return R
 
 
 def wrist_frame_points(world_p: np.ndarray, world_q_wrist: np.ndarray, world_p_wrist: np.ndarray) -> np.ndarray:
@@ -125,7 +105,7 @@ def pulp_points(wrist_kp: np.ndarray, pose: np.ndarray, skeleton: HumanSkeleton)
 
     Both are in the hand's own model frame (never mirrored): pinch distances do not depend on the side.
     """
-    R = rodrigues(pose)
+    R = axis_angle_to_matrix(pose)
     v = np.einsum("nij,nj->ni", R[_DISTAL], skeleton.pulp_offset)
     v = np.einsum("nij,nj->ni", R[_MIDDLE], v)
     v = np.einsum("nij,nj->ni", R[_PROXIMAL], v)
