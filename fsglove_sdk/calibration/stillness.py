@@ -63,7 +63,7 @@ class StillnessDetector:
     def update(self, frame: GloveFrame) -> Stillness:
         """Add a frame and rate the window (IMUs without a sample count as still)."""
         quats = frame.quaternions()
-        gyro = np.array([np.linalg.norm(s.gyro) if s is not None else 0.0 for s in frame.samples])
+        gyro = np.linalg.norm(np.array([s.gyro if s is not None else (0.0, 0.0, 0.0) for s in frame.samples]), axis=1)
         self._frames.append((frame.frame_time_ns, quats, gyro))
         horizon = frame.frame_time_ns - int(self.thresholds.window_s * 1e9)
         while self._frames and self._frames[0][0] < horizon:
