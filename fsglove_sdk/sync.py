@@ -27,13 +27,25 @@ whose IMUs all run at the same nominal rate:
   already emitted frame are dropped and counted; reordering among the frames
   still pending is harmless.
 
-When every IMU has been silent for ``stale_limit`` the grid pauses (no empty
-frames are produced) and re-anchors on the next sample.
+The time contract (what every consumer may rely on, DESIGN §12):
+
+* Frame times increase strictly. A re-anchored grid starts after the last emitted
+  frame; a sample keyed at or before it is late (dropped, counted per IMU).
+* A grid slot that no sample reached is not emitted: it becomes part of a
+  ``SyncGap`` (start, end, frames) instead of a frame of repeated stale values.
+  Frame ``seq`` counts grid slots, so the slots a gap skipped show as a jump in
+  ``seq`` downstream as well.
+* An IMU is stale in a frame iff no sample of it was there by the frame's deadline;
+  a sample that comes after the deadline of its frame is counted in ``late_per_imu``.
+
+When every IMU has been silent for ``stale_limit`` the grid pauses and re-anchors
+on the next sample.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,6 +62,26 @@ _DUP_HISTORY = 4
 
 _OFFSET_RESET_NS = 1_000_000_000
 """A clock-offset sample this far above the estimate means the device clock restarted."""
+
+
+MAX_GAPS = 1000
+"""Gap events kept (the oldest go first); ``gap_frames`` counts them all."""
+
+
+@dataclass(frozen=True)
+class SyncGap:
+    """Consecutive grid slots that no sample reached: a stall, not data.
+
+    Attributes:
+        start_ns / end_ns: Times of the first and last skipped slot, host clock, ns.
+        frames: Slots skipped.
+        first_seq: ``seq`` the first skipped slot would have had.
+    """
+
+    start_ns: int
+    end_ns: int
+    frames: int
+    first_seq: int
 
 
 class _Pending:
@@ -116,6 +148,11 @@ class ImuSynchronizer:
         self.outside_slop = 0
         self.superseded = 0
         self.rejected = 0
+        self.gap_frames = 0
+        self.late_per_imu = np.zeros(NUM_IMUS, dtype=np.int64)
+        """Per IMU, samples that came after their frame's deadline (dropped; the frame had it stale)."""
+        self.gaps: deque[SyncGap] = deque(maxlen=MAX_GAPS)
+        """Recent stalls, oldest first."""
 
         self._half = period // 2
         self._wait = self.slop_ns + self.latency_ns
@@ -126,6 +163,8 @@ class ImuSynchronizer:
         self._anchored = False
         self._next_idx = 0
         self._next_time = 0
+        self._seq = 0
+        self._last_closed: int | None = None
         self._start_ns = 0
         self._last_any = 0
         self._pending: dict[int, _Pending] = {}
@@ -148,6 +187,7 @@ class ImuSynchronizer:
             "outside_slop": self.outside_slop,
             "superseded": self.superseded,
             "rejected": self.rejected,
+            "gap_frames": self.gap_frames,
         }
 
     def clock_offsets_ns(self) -> list[int | None]:
@@ -168,13 +208,17 @@ class ImuSynchronizer:
             return []
         key = dev + self._track_offset(k, sample.host_time_ns - dev)
         out: list[GloveFrame] = []
-        if not self._anchored:
-            self._anchor(key)
-        elif key - self._next_time > self._horizon:
+        if self._anchored and key - self._next_time > self._horizon:
             # Nothing for longer than the stale limit and no flush() since: catch up, then re-anchor.
             self._emit_due(key, out)
-            if not self._anchored:
-                self._anchor(key)
+        if not self._anchored:
+            last = self._last_closed
+            if last is not None and key <= last + self._half:
+                # Delivered after a stall, for a time already emitted or declared a gap:
+                # re-anchoring on it would step back in time.
+                self._count_late(k)
+                return out
+            self._anchor(key)
 
         d = key - self._next_time
         i = (d + self._half) // self.period_ns
@@ -183,7 +227,7 @@ class ImuSynchronizer:
         self._phase_sum += dd
         self._phase_n += 1
         if i < 0:
-            self.late_dropped += 1
+            self._count_late(k)
             return out
         recent.append(dev)
         last = self._last_seen[k]
@@ -233,7 +277,15 @@ class ImuSynchronizer:
         """
         return self._next_time + self._wait if self._anchored else None
 
+    def _count_late(self, k: int) -> None:
+        self.late_dropped += 1
+        self.late_per_imu[k] += 1
+
     def _anchor(self, h: int) -> None:
+        last = self._last_closed
+        if last is not None:
+            # The slots since the last closed one were never emitted: number on as if they had been.
+            self._seq += max(0, round((h - last) / self.period_ns) - 1)
         self._anchored = True
         self._next_time = h
         self._start_ns = h
@@ -248,7 +300,9 @@ class ImuSynchronizer:
                 # Every IMU is gone: pause the grid instead of producing empty frames.
                 self._anchored = False
                 return
-            out.append(self._emit_next())
+            frame = self._emit_next()
+            if frame is not None:
+                out.append(frame)
 
     def _emit_ready(self, idx: int, out: list[GloveFrame]) -> None:
         """Frame ``idx`` is complete: emit it and every older frame.
@@ -258,7 +312,9 @@ class ImuSynchronizer:
         longer live; waiting longer cannot fill the gap.
         """
         while self._next_idx <= idx:
-            out.append(self._emit_next())
+            frame = self._emit_next()
+            if frame is not None:
+                out.append(frame)
 
     def _needed_mask(self, t: int) -> int:
         """Bits of the expected IMUs still live at time ``t`` (those a frame waits for)."""
@@ -272,9 +328,18 @@ class ImuSynchronizer:
                 mask |= 1 << k
         return mask
 
-    def _emit_next(self) -> GloveFrame:
+    def _emit_next(self) -> GloveFrame | None:
+        """Close the oldest grid slot: its frame, or ``None`` when no sample reached it (a gap)."""
         t = self._next_time
         pending = self._pending.pop(self._next_idx, None)
+        seq = self._seq
+        self._seq += 1
+        self._next_idx += 1
+        self._last_closed = t
+        if pending is None or not pending.have:
+            self._next_time = t + self.period_ns
+            self._record_gap(t, seq)
+            return None
         samples: list[ImuSample | None] = [None] * NUM_IMUS
         fresh = np.zeros(NUM_IMUS, dtype=bool)
         age = np.full(NUM_IMUS, -1, dtype=np.int64)
@@ -322,11 +387,10 @@ class ImuSynchronizer:
             age_ns=age,
             hand=self.hand,
             glove_id=self.glove_id,
-            seq=self.frames_emitted,
+            seq=seq,
             clock_offset_ns=self._frame_offset(),
         )
         self.frames_emitted += 1
-        self._next_idx += 1
         self._next_time = t + self.period_ns
         if self._phase_n:
             error = self._phase_sum / self._phase_n
@@ -337,6 +401,14 @@ class ImuSynchronizer:
             self._phase_sum = 0
             self._phase_n = 0
         return frame
+
+    def _record_gap(self, t: int, seq: int) -> None:
+        self.gap_frames += 1
+        last = self.gaps[-1] if self.gaps else None
+        if last is not None and last.first_seq + last.frames == seq:
+            self.gaps[-1] = SyncGap(last.start_ns, t, last.frames + 1, last.first_seq)
+        else:
+            self.gaps.append(SyncGap(t, t, 1, seq))
 
     def _track_offset(self, k: int, off: int) -> int:
         """Update and return IMU ``k``'s ``host - device`` offset estimate from one sample's ``off``."""

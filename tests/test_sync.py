@@ -234,20 +234,60 @@ def test_grid_recovers_from_a_startup_burst():
         assert abs(f.frame_time_ns - (T0 + sample_n(f, 0) * P)) < 1_000_000
 
 
-def test_all_imus_silent_pauses_the_grid_and_resumes():
+def test_all_imus_silent_is_a_gap_not_frames_then_resumes():
     sync = make_sync()
     frames = run(sync, stream(5))
-    gap_frames = sync.flush(T0 + 5 * P + 10 * STALE)
-    # Frames continue (all stale) until every IMU is past the stale limit, then stop.
-    assert STALE // P <= len(gap_frames) <= STALE // P + 3
-    assert not any(f.fresh.any() for f in gap_frames)
-    assert all(s.status == ImuStatus.MISSING for s in gap_frames[-1].samples)
+    # Silence is not data: no frame of repeated stale values, one gap event instead.
+    assert sync.flush(T0 + 5 * P + 10 * STALE) == []
+    assert len(sync.gaps) == 1
+    gap = sync.gaps[0]
+    assert gap.first_seq == 5 and STALE // P <= gap.frames <= STALE // P + 3
+    assert gap.start_ns > frames[-1].frame_time_ns and gap.end_ns >= gap.start_ns
     assert sync.flush(T0 + 5 * P + 20 * STALE) == []
     t1 = T0 + 5 * P + 30 * STALE
     resumed = run(sync, [sample(k, 100 + n, host=t1 + n * P + k) for n in range(5) for k in range(NUM_IMUS)])
     assert len(resumed) == 5 and all(f.fresh.all() for f in resumed)
-    seqs = [f.seq for f in frames + gap_frames + resumed]
-    assert seqs == list(range(len(seqs)))
+    # seq counts grid slots: the jump over the silence equals the time it lasted, in periods.
+    jump = resumed[0].seq - frames[-1].seq
+    assert abs(jump - round((resumed[0].frame_time_ns - frames[-1].frame_time_ns) / P)) <= 1
+    assert [f.seq for f in resumed] == list(range(resumed[0].seq, resumed[0].seq + 5))
+
+
+def test_samples_delivered_after_a_stall_never_step_time_back():
+    """A reader stalls 300 ms, then delivers its backlog: no frame time repeats or reverses."""
+    sync = make_sync()
+    out = run(sync, stream(20))
+    stall_end = T0 + 50 * P
+    # The server keeps flushing during the stall: every slot is skipped as a gap.
+    for now in range(T0 + 20 * P, stall_end, P):
+        out += sync.flush(now)
+    backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, 50) for k in range(NUM_IMUS)]
+    out += run(sync, backlog)
+    out += run(sync, stream(60)[50 * NUM_IMUS :], end_ns=T0 + 70 * P)
+    times = [f.frame_time_ns for f in out]
+    assert all(b > a for a, b in zip(times, times[1:])), "frame times must increase strictly"
+    seqs = [f.seq for f in out]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))
+    assert all(f.fresh.any() for f in out), "no frame without a fresh IMU"
+    # The backlog's samples are for slots already closed (all but the last few): each is
+    # counted late, for its own IMU.
+    assert sync.late_dropped >= NUM_IMUS * 25
+    assert sync.late_per_imu.sum() == sync.late_dropped
+    assert (sync.late_per_imu >= 25).all()
+    assert sync.gap_frames >= 20
+
+
+def test_late_sample_is_counted_for_its_imu_and_its_frame_was_stale():
+    sync = make_sync()
+    samples = stream(10)
+    late = samples.pop(16 * 3 + 7)  # IMU 7's sample of frame 3 ...
+    frames = run(sync, samples[: 16 * 6])
+    frames += sync.flush(T0 + 6 * P)
+    frames += run(sync, [ImuSample(7, late.device_time_ns, T0 + 6 * P, late.seq, late.quat)])  # ... comes 30 ms late
+    frames += run(sync, samples[16 * 6 :])
+    f3 = next(f for f in frames if f.seq == 3)
+    assert not f3.fresh[7] and f3.fresh.sum() == 15
+    assert sync.late_per_imu[7] == 1 and sync.late_per_imu.sum() == 1
 
 
 def test_subset_of_imus_and_unexpected_index():
