@@ -269,12 +269,11 @@ def test_samples_delivered_after_a_stall_never_step_time_back():
     seqs = [f.seq for f in out]
     assert all(b > a for a, b in zip(seqs, seqs[1:]))
     assert all(f.fresh.any() for f in out), "no frame without a fresh IMU"
-    # The backlog's samples are for slots already closed (all but the last few): each is
-    # counted late, for its own IMU.
-    assert sync.late_dropped >= NUM_IMUS * 25
-    assert sync.late_per_imu.sum() == sync.late_dropped
-    assert (sync.late_per_imu >= 25).all()
-    assert sync.gap_frames >= 20
+    # Slots were skipped until the stale limit paused the grid; every backlog sample for a
+    # skipped slot is counted late for its own IMU, the rest re-anchor the grid after the gap.
+    assert STALE // P <= sync.gap_frames <= STALE // P + 3
+    assert (sync.late_per_imu == sync.gap_frames).all()
+    assert sync.late_dropped == NUM_IMUS * sync.gap_frames
 
 
 def test_late_sample_is_counted_for_its_imu_and_its_frame_was_stale():
