@@ -263,7 +263,7 @@ def test_samples_delivered_after_a_stall_never_step_time_back():
         out += sync.flush(now)
     backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, 50) for k in range(NUM_IMUS)]
     out += run(sync, backlog)
-    out += run(sync, stream(60)[50 * NUM_IMUS :], end_ns=T0 + 70 * P)
+    out += run(sync, stream(60)[50 * NUM_IMUS :])
     times = [f.frame_time_ns for f in out]
     assert all(b > a for a, b in zip(times, times[1:])), "frame times must increase strictly"
     seqs = [f.seq for f in out]
