@@ -11,7 +11,7 @@ from fsglove_sdk.calibration.pose_solver import (
     link_rotations_from_imus,
     solve_pose_calibration,
 )
-from fsglove_sdk.calibration.robust_lm import robust_least_squares, soft_l1_cost
+from fsglove_sdk.calibration.robust_lm import damped_solve, robust_least_squares, soft_l1_cost
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.calibration.so3_mean import robust_mean_quat
 from fsglove_sdk.hand.anatomy import JOINT_LIMITS, anatomical_to_pose, link_rotations, nominal_joint_frames, pose_from_link_rotations
@@ -143,3 +143,75 @@ def test_functional_samples_are_the_distinct_poses():
     for R in distinct:
         assert np.min(np.abs(picked - R).max(axis=(1, 2, 3))) < 1e-12
     assert len(_select_functional(motion[:5], 8)) == 5
+
+
+def test_damped_solve_never_raises_on_singular_or_non_finite_systems():
+    H = np.array([[1.0, 1.0], [1.0, 1.0]])  # rank 1: the direction (1, −1) is unseen
+    g = np.array([2.0, 2.0])
+    step = damped_solve(H, g, 0.0, np.zeros(2))
+    np.testing.assert_allclose(step, [-1.0, -1.0], atol=1e-12)  # minimum norm: nothing along (1, −1)
+    assert np.all(damped_solve(np.zeros((3, 3)), np.ones(3), 0.0, np.zeros(3)) == 0.0)
+    bad = np.array([[np.nan, 0.0], [0.0, 1.0]])
+    assert np.all(np.isfinite(damped_solve(bad, np.array([1.0, np.inf]), 1e-3, np.ones(2))))
+
+
+def test_robust_least_squares_with_an_exact_null_direction_converges_without_raising():
+    # Residuals see only x0 + x1: after the damping decays, plain solves of JᵀJ + λD hit a singular matrix.
+    def fun(x):
+        return np.array([x[0] + x[1] - 1.0, 2.0 * (x[0] + x[1] - 1.0), x[2] - 3.0])
+
+    def jac(x):
+        return np.array([[1.0, 1.0, 0.0], [2.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
+
+    result = robust_least_squares(fun, jac, np.array([5.0, 5.0, 0.0]), max_iterations=200, ftol=0.0, xtol=0.0)
+    assert result.cost < 1e-12
+    assert result.x[0] + result.x[1] == pytest.approx(1.0, abs=1e-6)
+    assert result.x[0] - result.x[1] == pytest.approx(0.0, abs=1e-6)  # the unseen direction is left alone
+
+
+@pytest.mark.parametrize("shared_heading", [False, True])
+def test_three_pose_problems_have_their_gauge_fixed(shared_heading):
+    frames, A, C, holds, _, _ = _scene("right", seed=7)
+    side = HandSide.RIGHT
+    holds_R = quat_to_matrix(holds)
+    h0, C0, P0 = _initial_guess(holds_R, side)
+    options = PoseSolverOptions(use_functional=False, use_priors=False, shared_heading=shared_heading)
+    problem = _Problem(holds_R, None, frames, side, options, C0, P0)
+    x = np.zeros(problem.n_params)
+    x[:16] = h0
+    J = problem.jacobian(x)
+    used = np.flatnonzero(np.abs(J).sum(axis=0) > 0)  # a shared heading leaves 15 heading columns unused
+    s = np.linalg.svd(J[:, used], compute_uv=False)
+    assert s[-1] > 1e-3 * s[0]
+    without_gauge = np.linalg.svd(J[:-3][:, used], compute_uv=False)
+    assert without_gauge[-3] < 1e-9 * without_gauge[0]  # the three poses alone leave three null directions
+    cal = solve_pose_calibration(holds, frames, "right", None, options)
+    assert np.rad2deg(cal.hold_residual_rad).max() < 1e-3 if not shared_heading else np.isfinite(cal.cost)
+
+
+def test_simulated_three_pose_baseline_that_used_to_hit_a_singular_matrix():
+    from fsglove_sdk.hand import load_hand_model
+    from fsglove_sdk.sim.calibration_study import calibrate_method, evaluate, simulate_subject
+
+    model = load_hand_model("right")
+    subject = simulate_subject(model, 12, 4.0, 5.0, held_out_pinches=False)
+    for method in ("three-pose only", "shared A (paper)"):
+        result = calibrate_method(subject, model, method, solve_shape=False)
+        error = evaluate(subject, model, result.profile, shape_metrics=False)["joint_deg"]
+        assert np.all(np.isfinite(error)) and error.mean() < 15.0
+
+
+def test_torch_levenberg_marquardt_with_an_exact_null_direction_does_not_raise():
+    import torch
+
+    from fsglove_sdk.calibration.least_squares import levenberg_marquardt
+
+    def residuals(x):
+        return torch.stack([x[0] + x[1] - 1.0, x[2] - 3.0])
+
+    def jacobian(x):
+        return torch.tensor([[1.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64), residuals(x)
+
+    result = levenberg_marquardt(residuals, torch.tensor([4.0, 0.0, 0.0], dtype=torch.float64), 100, 0.0, jacobian=jacobian)
+    assert result.cost < 1e-12
+    assert float(result.x[0] + result.x[1]) == pytest.approx(1.0, abs=1e-6)

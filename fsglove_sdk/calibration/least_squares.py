@@ -3,12 +3,14 @@
 For the calibration's few-dozen-parameter problems: the caller's Jacobian
 (structured, from a few backward passes) or else ``torch.func.jacfwd`` gives
 the residuals and their Jacobian together, the damped normal
-equations are solved densely, and a step is kept only if it lowers the cost, so
+equations are solved densely (an eigen-solve when they are singular, so a
+solve never raises), and a step is kept only if it lowers the cost, so
 the cost never rises and the iteration count is bounded. Deterministic.
 """
 
 from __future__ import annotations
 
+import math
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -41,6 +43,26 @@ class LeastSquaresResult:
     cost: float
     iterations: int
     evaluations: int
+
+
+def _damped_step(M: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """``−M⁻¹ g`` for the damped normal matrix ``M`` ``(N, N)``; never raises.
+
+    A singular or non-finite ``M`` (a direction no residual sees) falls back to a
+    symmetric eigen-solve with the tiny eigenvalues dropped, then to the zero step.
+    """
+    if bool(torch.isfinite(M).all()) and bool(torch.isfinite(g).all()):
+        step, info = torch.linalg.solve_ex(M, -g)
+        if int(info) == 0 and bool(torch.isfinite(step).all()):
+            return step
+    M = torch.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)
+    g = torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0)
+    w, V = torch.linalg.eigh(0.5 * (M + M.T))
+    top = float(w.abs().max()) if w.numel() else 0.0
+    if not math.isfinite(top) or top == 0.0:
+        return torch.zeros_like(g)
+    keep = w > 1e-12 * top
+    return -(V[:, keep] @ ((V[:, keep].T @ g) / w[keep]))
 
 
 def levenberg_marquardt(
@@ -85,12 +107,14 @@ def levenberg_marquardt(
         JtJ = J.T @ J
         g = J.T @ r
         diag = JtJ.diagonal().clamp_min(1e-12)
-        step = torch.linalg.solve(JtJ + lam * torch.diag(diag), -g)
+        step = _damped_step(JtJ + lam * torch.diag(diag), g)
         trial = x + step
         with torch.no_grad():
             r_trial = residuals(trial)
         evaluations += 1
         cost_trial = float(r_trial @ r_trial)
+        if not math.isfinite(cost_trial):
+            cost_trial = math.inf
         if cost_trial < cost:
             decrease = (cost - cost_trial) / max(cost, 1e-300)
             x, cost, J = trial, cost_trial, None

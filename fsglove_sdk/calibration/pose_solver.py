@@ -46,6 +46,11 @@ NOMINAL_POSE_ROTATIONS = np.stack(
 """Nominal axis-angle of the three reference poses (refined from data; the y-pose's angle is taken from data)."""
 
 
+GAUGE_SIGMA = np.deg2rad(1.0)
+"""Scale of the gauge rows (the mean installation correction), rad. The rows act only along
+directions no other residual sees, so the value sets conditioning, not the solution."""
+
+
 @dataclass(frozen=True)
 class PoseSolverOptions:
     """Noise scales (rad) that weight each residual; smaller = trusted more."""
@@ -260,6 +265,12 @@ class _Problem:
             self.n_rows += n_samples * (2 * len(HINGE_JOINTS) + len(NO_TWIST_JOINTS) + 3 * len(self.joints))
         if options.use_priors:
             self.n_rows += self.N_C + 2 + 4
+        # Without the functional motion and the priors nothing sees a common rotation of every
+        # C_i against the hand (with the rest pose's tilt and the mean heading): three exact null
+        # directions. The gauge rows pin the mean installation correction to the closed-form start.
+        self.gauge = functional_R is None and not options.use_priors
+        if self.gauge:
+            self.n_rows += 3
         self._cache_x = None
 
     def headings(self, x) -> np.ndarray:
@@ -337,6 +348,8 @@ class _Problem:
             extra["priors"] = (mounting, rel, norm, axes)
             parts += [mounting.ravel() / o.mounting_sigma, g / o.rest_tilt_sigma]
             parts.append(np.array([axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 2]]) / o.axis_sigma)
+        if self.gauge:
+            parts.append(x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3).mean(axis=0) / GAUGE_SIGMA)
         return np.concatenate(parts)
 
     def _h_col(self, i):
@@ -436,6 +449,9 @@ class _Problem:
             for r_off, (k, comp) in enumerate(((0, 1), (0, 2), (1, 0), (1, 2))):
                 J[row + r_off, pose_cols[k + 1]] = d_k[k, comp] / o.axis_sigma
                 J[row + r_off, g_cols] = d_0[k, comp] / o.axis_sigma
+            row += 4
+        if self.gauge:
+            J[row + np.arange(3)[None, :], c_cols] = 1.0 / (NUM_IMUS * GAUGE_SIGMA)
         return J
 
 

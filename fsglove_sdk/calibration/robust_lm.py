@@ -11,6 +11,11 @@ and cost ``½ scale² Σ ρ`` (scipy's convention). Its curvature is taken by it
 reweighted least squares (weights ``ρ'(s) = 1/√(1+s)``), whose quadratic model
 majorises the concave loss, so damped steps reliably lower the true cost. A step
 is kept only if it lowers the cost. Deterministic; pure numpy.
+
+The damped system is solved so that it cannot raise: a problem with exact null
+directions (a gauge the residuals do not see) or non-finite values gets a
+symmetric eigen-solve with the spectrum floored, and a trial point whose
+residuals are not finite is rejected like any step that does not lower the cost.
 """
 
 from __future__ import annotations
@@ -54,6 +59,40 @@ def _weighted_gram(J: np.ndarray, f: np.ndarray, weight: np.ndarray, block: int 
     return G[:-1, :-1], G[:-1, -1]
 
 
+_EIG_FLOOR = 1e-12
+"""Eigenvalues below this fraction of the largest are floored there in the fallback solve."""
+
+
+def damped_solve(H: np.ndarray, g: np.ndarray, damping: float, diag: np.ndarray) -> np.ndarray:
+    """Step ``δ`` ``(n,)`` solving ``(H + damping · diag(diag)) δ = −g``; never raises.
+
+    Cholesky when the damped matrix is numerically positive definite; otherwise (a singular
+    or indefinite matrix, or non-finite entries) a symmetric eigen-solve whose eigenvalues are
+    floored at ``_EIG_FLOOR`` of the largest, which leaves null directions unmoved. A matrix
+    with no finite information gives the zero step.
+    """
+    M = H + damping * np.diag(diag)
+    if np.all(np.isfinite(M)) and np.all(np.isfinite(g)):
+        try:
+            L = np.linalg.cholesky(M)
+            step = -np.linalg.solve(L.T, np.linalg.solve(L, g))
+            if np.all(np.isfinite(step)):
+                return step
+        except np.linalg.LinAlgError:
+            pass
+    M = np.where(np.isfinite(M), M, 0.0)
+    g = np.where(np.isfinite(g), g, 0.0)
+    try:
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+    except np.linalg.LinAlgError:
+        return np.zeros_like(g)
+    top = float(np.max(np.abs(w), initial=0.0))
+    if not np.isfinite(top) or top == 0.0:
+        return np.zeros_like(g)
+    keep = w > _EIG_FLOOR * top
+    return -(V[:, keep] @ ((V[:, keep].T @ g) / w[keep]))
+
+
 def robust_least_squares(
     fun: Callable[[np.ndarray], np.ndarray],
     jac: Callable[[np.ndarray], np.ndarray],
@@ -88,16 +127,16 @@ def robust_least_squares(
         iterations += 1
         weight = 1.0 / np.sqrt(1.0 + (f / scale) ** 2)
         H, g = _weighted_gram(J, f, weight)
-        if np.max(np.abs(g)) < gtol:
+        if not np.all(np.isfinite(H)) or not np.all(np.isfinite(g)) or np.max(np.abs(g)) < gtol:
             break
         diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
         accepted = False
         for _ in range(12):
-            step = np.linalg.solve(H + damping * np.diag(diag), -g)
+            step = damped_solve(H, g, damping, diag)
             x_new = x + step
             f_new = fun(x_new)
             evaluations += 1
-            cost_new = soft_l1_cost(f_new, scale)
+            cost_new = soft_l1_cost(f_new, scale) if np.all(np.isfinite(f_new)) else np.inf
             predicted = 0.5 * step @ (damping * diag * step - g)
             if cost_new < cost:
                 gain = (cost - cost_new) / max(predicted, 1e-300)
