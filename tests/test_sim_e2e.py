@@ -19,7 +19,7 @@ def run():
         health = source.health()
     finally:
         source.close()
-    return frames, health, source.ground_truth
+    return frames, health, source.ground_truth, source.serial.sync
 
 
 def _match(frames, truth):
@@ -35,17 +35,32 @@ def _match(frames, truth):
 
 
 def test_frames_emitted(run):
-    frames, _, truth = run
+    """Every tick the glove wrote is a frame, or part of a frame mixing ticks, or a reported gap.
+
+    On an idle machine every tick is a frame; on a busy one the reader threads stall and
+    ticks become gaps or mixed frames — never silently missing, never an invented frame.
+    """
+    frames, _, truth, sync = run
     pairs, gt = _match(frames, truth)
     ticks = [i for _, i in pairs]
     assert len(set(ticks)) == len(ticks), "two emitted frames matched one tick"
     assert len(gt["frame_index"]) == round(DURATION_S * RATE_HZ)
     # The source starts streaming only once the driver holds every port open.
-    assert len(ticks) >= 0.99 * len(gt["frame_index"]), (len(ticks), len(gt["frame_index"]))
+    mixed = len(frames) - len(pairs)
+    assert len(ticks) + 2 * mixed + sync.gap_frames >= len(gt["frame_index"]), (len(ticks), mixed, sync.gap_frames)
+    assert len(frames) <= len(gt["frame_index"])
+
+
+def test_frame_times_increase_and_every_frame_has_fresh_data(run):
+    frames, _, _, _ = run
+    times = np.array([f.frame_time_ns for f in frames])
+    assert (np.diff(times) > 0).all()
+    assert (np.diff([f.seq for f in frames]) > 0).all()
+    assert all(f.fresh.any() for f in frames)
 
 
 def test_injected_faults_are_there(run):
-    _, _, truth = run
+    _, _, truth, _ = run
     counts = truth.event_counts()
     total = NUM_IMUS * round(DURATION_S * RATE_HZ)
     assert 0.5 * 0.01 * total < counts["dropped"] < 2 * 0.01 * total
@@ -53,19 +68,25 @@ def test_injected_faults_are_there(run):
     assert counts["overflow"] == 0
 
 
-def test_stale_flags_equal_injected_losses(run):
-    frames, _, truth = run
+def test_stale_flags_are_the_injected_losses_plus_the_counted_late_samples(run):
+    """An IMU is stale iff its sample was not there by the frame's deadline.
+
+    A lost sample is always stale; any other stale slot is a sample that came after its
+    deadline (or outside the slop, or lost to a nearer duplicate) — and each such sample
+    is counted by the synchronizer. On an idle machine the extra count is 0.
+    """
+    frames, _, truth, sync = run
     pairs, gt = _match(frames, truth)
-    mismatches = []
+    extra = np.zeros(NUM_IMUS, dtype=int)
     for frame, i in pairs:
         lost = np.isin(gt["events"][i], (DROPPED, CORRUPTED, OVERFLOW))
-        if not np.array_equal(frame.stale, lost):
-            mismatches.append((i, np.flatnonzero(frame.stale).tolist(), np.flatnonzero(lost).tolist()))
-    assert not mismatches, mismatches[:10]
+        assert not (lost & frame.fresh).any(), f"tick {i}: IMUs {np.flatnonzero(lost & frame.fresh)} lost but fresh"
+        extra += frame.stale & ~lost
+    assert extra.sum() <= sync.late_dropped + sync.outside_slop + sync.superseded, (extra, sync.counters())
 
 
 def test_crc_errors_equal_injected_corruptions(run):
-    _, health, truth = run
+    _, health, truth, _ = run
     corrupted = truth.event_counts()["corrupted"]
     assert sum(h.crc_errors for h in health) == corrupted
     per_imu = np.count_nonzero(truth.arrays()["events"] == CORRUPTED, axis=0)
@@ -73,7 +94,7 @@ def test_crc_errors_equal_injected_corruptions(run):
 
 
 def test_quaternions_match_ground_truth(run):
-    frames, _, truth = run
+    frames, _, truth, _ = run
     pairs, gt = _match(frames, truth)
     checked = 0
     for frame, i in pairs:

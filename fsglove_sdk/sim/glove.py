@@ -3,8 +3,10 @@
 Each port is a pty pair: the simulator writes the master end, and the slave's path
 (``/dev/pts/N``) is what a serial reader opens, exactly like ``/dev/ttyCH9344USB*``.
 The slave fd stays open in the simulator so a reader can open and close the path
-freely. One writer thread writes every IMU's frame at each tick at real time; frames
-are computed ahead by a producer thread so the writer only writes.
+freely. The frames are computed here and written by a **separate process**
+(``pty_writer``) at real time, like a real glove whose timing does not depend on
+the PC: a busy consumer in this process cannot delay the device. That process
+reports the host time of every tick it wrote, which becomes the ground truth.
 
 Each IMU stamps frames with its own u32 ms clock: a per-IMU offset plus the tick time,
 jittered by an integer in ±``timestamp_jitter_ms`` (the HI229 counts whole ms).
@@ -21,8 +23,10 @@ from __future__ import annotations
 
 import os
 import queue
+import struct
+import subprocess
+import sys
 import threading
-import time
 import tty
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -38,6 +42,7 @@ from fsglove_sdk.rotations import quat_to_euler_xyz
 from fsglove_sdk.sim.ground_truth import CORRUPTED, DROPPED, OVERFLOW, SENT, GroundTruth, GroundTruthFrame
 from fsglove_sdk.sim.imu_model import ImuSimulator, NoiseProfile, draw_wearing, get_profile
 from fsglove_sdk.sim.motion import Motion, MotionSpec, generate_motion
+from fsglove_sdk.sim.pty_writer import REPORT
 
 CHUNK_S = 1.0
 """Seconds of frames the producer computes at a time."""
@@ -45,8 +50,7 @@ CHUNK_S = 1.0
 _AHEAD_CHUNKS = 3
 
 PRECOMPUTE_S = 60.0
-"""Runs up to this long are computed whole before streaming starts, so nothing competes
-with the writer for the interpreter while it streams."""
+"""Runs up to this long are computed whole before streaming starts."""
 
 
 def encode_sync_free(imu: int, timestamp_ms: int, quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray,
@@ -82,32 +86,13 @@ def corrupt_frame(frame: bytes, rng: np.random.Generator, tries: int = 32) -> by
 
 
 class PtyPort:
-    """One virtual serial port: a raw pty pair with a non-blocking master."""
+    """One virtual serial port: a raw pty pair; the writer process writes its master."""
 
     def __init__(self) -> None:
         self.master_fd, self.slave_fd = os.openpty()
         # Raw mode: no echo, no CR/LF translation, no signals — binary frames pass unchanged.
         tty.setraw(self.slave_fd)
-        os.set_blocking(self.master_fd, False)
         self.path = os.ttyname(self.slave_fd)
-        self._pending = bytearray()
-
-    def write(self, data: bytes) -> bool:
-        """Queue ``data`` whole; False (nothing queued) when the port still holds unsent bytes."""
-        self._flush()
-        if self._pending:
-            return False
-        self._pending += data
-        self._flush()
-        return True
-
-    def _flush(self) -> None:
-        while self._pending:
-            try:
-                n = os.write(self.master_fd, self._pending)
-            except BlockingIOError:
-                return
-            del self._pending[:n]
 
     def close(self) -> None:
         for fd in (self.master_fd, self.slave_fd):
@@ -121,6 +106,18 @@ class PtyPort:
 class _Tick:
     frames: list[bytes]
     record: GroundTruthFrame
+
+
+def _encode_chunk(ticks: list[_Tick]) -> bytes:
+    """Ticks in the writer process's stdin format (``pty_writer``); ``[]`` encodes the end of the run."""
+    if not ticks:
+        return struct.pack("<I", 0)
+    n_ports = len(ticks[0].frames)
+    lengths = struct.Struct(f"<{n_ports}H")
+    parts = [struct.pack("<I", len(ticks))]
+    parts += [lengths.pack(*map(len, tick.frames)) for tick in ticks]
+    parts += [frame for tick in ticks for frame in tick.frames]
+    return b"".join(parts)
 
 
 class SimulatedGlove:
@@ -179,6 +176,9 @@ class SimulatedGlove:
         self._last_position: np.ndarray | None = None
         self._ports: list[PtyPort] = []
         self._queue: queue.Queue[list[_Tick] | None] = queue.Queue(maxsize=_AHEAD_CHUNKS)
+        self._writer: subprocess.Popen | None = None
+        self._sent: dict[int, GroundTruthFrame] = {}
+        self._sent_lock = threading.Lock()
         self._stop = threading.Event()
         self._finished = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -193,6 +193,11 @@ class SimulatedGlove:
     def port_paths(self) -> list[str]:
         """Slave paths of the 16 ports (empty before ``start``)."""
         return [port.path for port in self._ports]
+
+    @property
+    def writer_pid(self) -> int | None:
+        """Process id of the writer process while it runs."""
+        return self._writer.pid if self._writer is not None else None
 
     @property
     def finished(self) -> bool:
@@ -229,8 +234,6 @@ class SimulatedGlove:
                      + jitter) & 0xFFFFFFFF  # fmt: skip
         ticks = []
         for i in range(n):
-            # Hand the GIL to the writer between ticks so its schedule does not wait for ours.
-            time.sleep(0)
             ev = events[i].copy()
             sent_quat = r.quat[i].copy()
             frames = []
@@ -263,7 +266,7 @@ class SimulatedGlove:
         return self
 
     def start(self) -> "SimulatedGlove":
-        """Open the ports if needed and start streaming at real time. Returns ``self``."""
+        """Open the ports if needed and start streaming at real time from the writer process. Returns ``self``."""
         if self._threads:
             raise RuntimeError("SimulatedGlove.start: already started")
         self.open()
@@ -271,11 +274,20 @@ class SimulatedGlove:
         if self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz:
             while ticks := self._produce():
                 first += ticks
-            self._queue.put(None)
-            self._threads = []
+            producer = None
         else:
-            self._threads = [threading.Thread(target=self._producer, name="fsglove-sim-producer", daemon=True)]
-        self._threads.append(threading.Thread(target=self._writer, args=(first,), name="fsglove-sim-writer", daemon=True))
+            producer = threading.Thread(target=self._producer, name="fsglove-sim-producer", daemon=True)
+        fds = [port.master_fd for port in self._ports]
+        self._writer = subprocess.Popen(
+            [sys.executable, "-m", "fsglove_sdk.sim.pty_writer", str(self.period_ns), *map(str, fds)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds,
+        )  # fmt: skip
+        self._threads = [
+            threading.Thread(target=self._feed, args=(first, producer is None), name="fsglove-sim-feed", daemon=True),
+            threading.Thread(target=self._collect, name="fsglove-sim-reports", daemon=True),
+        ]
+        if producer is not None:
+            self._threads.append(producer)
         for thread in self._threads:
             thread.start()
         return self
@@ -287,7 +299,7 @@ class SimulatedGlove:
                 self._put(ticks or None)
                 if not ticks:
                     return
-        except BaseException as exc:  # the writer must learn the run ended, whatever happened
+        except BaseException as exc:  # the feeder must learn the run ended, whatever happened
             self.error = exc
             self._put(None)
 
@@ -299,28 +311,56 @@ class SimulatedGlove:
             except queue.Full:
                 continue
 
-    def _writer(self, first: list[_Tick]) -> None:
-        period = self.period_ns
-        t0 = time.monotonic_ns()
+    def _feed(self, first: list[_Tick], complete: bool) -> None:
+        """Stream the ticks to the writer process (its stdin back-pressures this thread)."""
+        pipe = self._writer.stdin
         chunk: list[_Tick] | None = first
-        k = 0
+        index = 0
         try:
             while chunk and not self._stop.is_set():
-                for tick in chunk:
-                    wait_ns = t0 + k * period - time.monotonic_ns()
-                    if wait_ns > 0 and self._stop.wait(wait_ns / 1e9):
-                        return
-                    host_ns = time.monotonic_ns()
-                    events = tick.record.events
-                    for port, imu, frame in zip(self._ports, self.port_imus, tick.frames):
-                        if frame and not port.write(frame):
-                            events[imu] = OVERFLOW
-                    self.ground_truth.append(replace(tick.record, host_time_ns=host_ns))
-                    k += 1
-                chunk = self._queue.get()
+                with self._sent_lock:
+                    for i, tick in enumerate(chunk):
+                        self._sent[index + i] = tick.record
+                pipe.write(_encode_chunk(chunk))
+                pipe.flush()
+                index += len(chunk)
+                chunk = None if complete else self._next_chunk()
+            pipe.write(_encode_chunk([]))
+            pipe.close()
+        except (BrokenPipeError, ValueError, OSError):
+            pass  # the writer process ended (stopped): the reports say how far it got
+
+    def _next_chunk(self) -> list[_Tick] | None:
+        while not self._stop.is_set():
+            try:
+                return self._queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+        return None
+
+    def _collect(self) -> None:
+        """Ground truth from the writer's reports: each tick with the host time it was written."""
+        pipe = self._writer.stdout
+        try:
+            while report := pipe.read(REPORT.size):
+                if len(report) < REPORT.size:
+                    break
+                index, host_ns, overflow = REPORT.unpack(report)
+                with self._sent_lock:
+                    record = self._sent.pop(index)
+                if overflow:
+                    events = record.events.copy()
+                    for p in range(NUM_IMUS):
+                        if overflow >> p & 1:
+                            events[self.port_imus[p]] = OVERFLOW
+                    record = replace(record, events=events)
+                self.ground_truth.append(replace(record, host_time_ns=host_ns))
         except BaseException as exc:
             self.error = exc
         finally:
+            code = self._writer.wait()
+            if code not in (0, -15) and self.error is None and not self._stop.is_set():
+                self.error = RuntimeError(f"simulated glove: writer process exited with status {code}")
             self._finished.set()
 
     def wait(self, timeout_s: float | None = None) -> bool:
@@ -328,8 +368,15 @@ class SimulatedGlove:
         return self._finished.wait(timeout_s)
 
     def stop(self) -> None:
-        """Stop streaming, join the threads and close the ports. Idempotent."""
+        """Stop streaming (ends the writer process), join the threads and close the ports. Idempotent."""
         self._stop.set()
+        writer = self._writer
+        if writer is not None and writer.poll() is None:
+            writer.terminate()
+            try:
+                writer.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                writer.kill()
         for thread in self._threads:
             thread.join(timeout=5.0)
         self._finished.set()
