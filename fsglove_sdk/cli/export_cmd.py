@@ -3,12 +3,18 @@
 The recording's glove frames run through ``HandTracker`` with the profile given by
 ``--profile`` (or the one stored in the recording) and go to the exporter plugin
 named by ``--to`` (``bvh``, ``openvr``, ``mcap`` or any installed one).
+
+The output is never one of the inputs and never an existing file without
+``--force``; it is written under a temporary name and renamed when the export
+ends (also after Ctrl-C or damage in the recording: what was exported is kept).
+Damaged chunks of the recording are skipped and reported unless ``--strict``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 
@@ -27,7 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--hand", choices=("right", "left"), default=None, help="export only this hand")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="exporter option (VALUE parsed as JSON when it can be, e.g. scale=100, lines=true)")  # fmt: skip
-    p.add_argument("--strict", action="store_true", help="refuse a truncated recording instead of exporting what it holds")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a truncated or damaged recording instead of exporting what it holds")  # fmt: skip
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.set_defaults(func=run)
 
 
@@ -59,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     from fsglove_sdk.calibration.profile import ProfileError, load_profile
     from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.cli.outputs import PendingOutput, check_output
     from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
     from fsglove_sdk.hand import load_hand_model
     from fsglove_sdk.hand_stream import HandTracker
@@ -82,14 +91,17 @@ def run(args: argparse.Namespace) -> int:
     profiles = {**stored, **given}
     if recording.truncated:
         print(f"fsglove export: warning: {args.recording} ends early (the recorder did not finish); "
-              f"exporting what its complete chunks hold")  # fmt: skip
+              f"exporting what its complete chunks hold", file=sys.stderr)  # fmt: skip
     hands = [HandSide.parse(args.hand)] if args.hand else None
     trackers = {}
     total = recording.glove_frame_count()
     per_hand_files = args.to == "bvh"
     exporters: dict[object, object] = {}
+    outputs: list[PendingOutput] = []
+    inputs = [args.recording, *args.profile]
     pending_poses: list = []
     written = 0
+    keep = False
     try:
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()) as bar:
             task = bar.add_task(f"export {args.recording.name} → {args.to}", total=total)
@@ -114,9 +126,12 @@ def run(args: argparse.Namespace) -> int:
                 key = hand if per_hand_files else None
                 if key not in exporters:
                     out = _output_for(args, exporter_cls.file_suffix, hand.value if per_hand_files else None)
+                    check_output(out, inputs, args.force)
                     extra = {"profiles": list(profiles.values())} if args.to == "mcap" else {}
                     try:
-                        exporters[key] = exporter_cls(str(out), {**extra, **options})
+                        pending = PendingOutput(out)
+                        outputs.append(pending)
+                        exporters[key] = exporter_cls(str(pending.path), {**extra, **options})
                     except (OSError, ValueError) as exc:
                         raise CliError(f"{out}: {exc}") from None
                 exporter = exporters[key]
@@ -127,13 +142,27 @@ def run(args: argparse.Namespace) -> int:
                     exporter.write(value)
                 exporter.write(trackers[hand].process(value))
                 written += 1
+        keep = True
+    except KeyboardInterrupt:
+        keep = True
+        raise
     except RecordingError as exc:
+        keep = True
         raise CliError(f"{exc} (frames exported before it are kept)") from None
     finally:
         for exporter in exporters.values():
             exporter.close()
+        for pending in outputs:
+            if keep and written:
+                pending.commit()
+            else:
+                pending.discard()
+    for d in recording.damage:
+        print(f"fsglove export: warning: {args.recording}: skipped a damaged record at byte {d.offset} ({d.reason})", file=sys.stderr)
+    for reason in recording.skipped_messages:
+        print(f"fsglove export: warning: skipped a message: {reason}", file=sys.stderr)
     if not written:
         raise CliError(f"{args.recording}: no glove frames" + (f" of the {args.hand} hand" if args.hand else "") + " to export")
-    for exporter in exporters.values():
-        print(f"wrote {exporter.path}")
+    for pending in outputs:
+        print(f"wrote {pending.target}")
     return 0

@@ -4,6 +4,10 @@ Each subcommand lives in its own module of this package exposing
 ``register(subparsers)``; it sets ``func`` on its parser to a callable taking
 the parsed ``argparse.Namespace`` and returning an exit code. Modules are
 imported when the CLI starts, and each keeps its heavy imports inside ``func``.
+
+Exit codes: 0 success, 2 a usage error (bad option, bad value: ``CliError``), 1 a
+runtime failure (``CommandFailed``, or any unexpected exception), 130 Ctrl-C.
+Every error is one line on stderr; ``--debug`` adds the traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
 
 from fsglove_sdk import __version__
 
@@ -30,17 +35,23 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.demo_cmd",
     "fsglove_sdk.cli.view_cmd",
     "fsglove_sdk.cli.report_cmd",
+    "fsglove_sdk.cli.recover_cmd",
 )
 
 
 class CliError(Exception):
-    """A user-facing error: printed as one line, exit code 2."""
+    """A usage error (an option or value the command cannot use): printed as one line, exit code 2."""
+
+
+class CommandFailed(CliError):
+    """A runtime failure (a device, file or peer that did not do what was asked): one line, exit code 1."""
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The full ``fsglove`` parser with every available subcommand."""
     parser = argparse.ArgumentParser(prog="fsglove", description="FSGlove SDK command line.")
     parser.add_argument("--version", action="version", version=f"fsglove-sdk {__version__}")
+    parser.add_argument("--debug", action="store_true", help="print the traceback of an error")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(subparsers)
@@ -56,10 +67,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except CliError as exc:
-        print(f"fsglove {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        if args.debug:
+            traceback.print_exc()
+        print(f"fsglove {args.command}: error: {_one_line(str(exc))}", file=sys.stderr)
+        return 1 if isinstance(exc, CommandFailed) else 2
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:  # the last line of defence: one line, not a traceback, unless --debug
+        if args.debug:
+            traceback.print_exc()
+        hint = "" if args.debug else " (run with --debug for the traceback)"
+        print(f"fsglove {args.command}: error: {type(exc).__name__}: {_one_line(str(exc))}{hint}", file=sys.stderr)
+        return 1
+
+
+def _one_line(text: str, limit: int = 500) -> str:
+    line = " ".join(text.split())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
 if __name__ == "__main__":

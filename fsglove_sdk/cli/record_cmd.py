@@ -3,7 +3,13 @@
 Every field of every IMU sample of every glove frame, tracker samples and the
 calibration profiles (as metadata) go to the file as they arrive. Ctrl-C or
 SIGTERM finishes the file properly; a killed recorder loses at most the open
-chunk (``--chunk-seconds``).
+chunk (``--chunk-seconds``), and ``fsglove recover`` gives it a summary again.
+
+The recording is written at its own name as it grows (so a killed recorder
+leaves it there). An existing file is refused unless ``--force``, which writes
+under a temporary name and replaces the old file when the recording ends; an
+input of the command (a profile, a replayed recording) is never overwritten.
+A recording that ends with nothing written is an error (exit 1).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tracker", action="append", default=[], help="tracker plugin NAME[:SPEC] to record (repeatable)")
     p.add_argument("--duration", type=float, default=None, help="seconds to record (default: until the sources end or Ctrl-C)")
     p.add_argument("--chunk-seconds", type=float, default=1.0, help="longest a chunk stays open, s (what a crash can lose)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file (when the recording ends)")
     p.set_defaults(func=run)
 
 
@@ -64,15 +71,17 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from fsglove_sdk.calibration.profile import ProfileError, load_profile
-    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.cli.main import CliError, CommandFailed
+    from fsglove_sdk.cli.outputs import PendingOutput, check_output, input_paths
     from fsglove_sdk.plugin_api import GROUP_EXPORTERS
     from fsglove_sdk.registry import PluginError, load
     from fsglove_sdk.sources import open_source
 
-    if args.duration is not None and args.duration <= 0:
+    if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration must be > 0, got {args.duration}")
-    if args.chunk_seconds <= 0:
+    if not args.chunk_seconds > 0:
         raise CliError(f"--chunk-seconds must be > 0, got {args.chunk_seconds}")
+    check_output(args.output, [*args.profile, *input_paths(args.source), *input_paths(args.tracker)], args.force)
     try:
         profiles = [load_profile(p) for p in args.profile]
         exporter_cls = load(GROUP_EXPORTERS, "mcap")
@@ -84,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     items: queue.Queue = queue.Queue(maxsize=10_000)
     previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     exporter = None
+    pending = PendingOutput(args.output) if args.output.exists() else None
+    frames = 0
     try:
         for spec in args.source:
             try:
@@ -98,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         metadata = {"sources": " ".join(args.source), "trackers": " ".join(args.tracker),
                     "started_unix_ns": str(time.time_ns())}  # fmt: skip
         try:
-            exporter = exporter_cls(str(args.output), {"profiles": profiles, "metadata": metadata, "chunk_seconds": args.chunk_seconds})
+            exporter = exporter_cls(str(pending.path if pending else args.output), {"profiles": profiles, "metadata": metadata, "chunk_seconds": args.chunk_seconds})
         except OSError as exc:
             raise CliError(f"{args.output}: cannot write: {exc.strerror or exc}") from None
         glove_specs = set(args.source)
@@ -108,7 +119,6 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"recording to {args.output}" + (f" for {args.duration:g} s" if args.duration else "; Ctrl-C to stop"))
         deadline = None if args.duration is None else time.monotonic() + args.duration
         live = set(glove_specs)
-        frames = 0
         try:
             while live and (deadline is None or time.monotonic() < deadline):
                 try:
@@ -124,6 +134,9 @@ def run(args: argparse.Namespace) -> int:
                     frames += 1
         except KeyboardInterrupt:
             console.print("stopping")
+        if not frames:
+            raise CommandFailed(f"nothing was recorded: the source(s) {', '.join(args.source)} gave no frame"
+                                + (f" in {args.duration:g} s" if args.duration else ""))  # fmt: skip
         console.print(f"{frames} messages written to {args.output}")
         return 0
     finally:
@@ -132,4 +145,11 @@ def run(args: argparse.Namespace) -> int:
             obj.close()
         if exporter is not None:
             exporter.close()
+        # An existing file is replaced only by a recording that holds something.
+        if pending is not None and frames:
+            pending.commit()
+        elif pending is not None:
+            pending.discard()
+        elif not frames and exporter is not None:
+            args.output.unlink(missing_ok=True)
         signal.signal(signal.SIGTERM, previous_term)

@@ -3,8 +3,11 @@
 The file is walked record by record. A file that ends inside a record or without
 a footer (a writer that was killed) is *truncated*: everything up to the last
 complete record is read and ``truncated`` is set, or ``RecordingError`` is raised
-with ``strict=True``. A record that does not decode (bad CRC, garbage) is always
-a ``RecordingError`` naming the file and byte offset.
+with ``strict=True``. A damaged chunk (bad CRC, undecodable data) or a message
+that does not decode is skipped and listed in ``damage`` (file offset and
+reason), so one bad chunk costs only its own messages; with ``strict=True`` it is
+a ``RecordingError`` naming the file and byte offset. A record whose framing is
+damaged ends reading there, like a truncation.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import IO, Any
+from typing import Any
 
 from fsglove_sdk.calibration.profile import CalibrationProfile, ProfileError, profile_from_dict
 from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
@@ -33,6 +36,8 @@ from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
+_OP_CHUNK = 0x06
+_RECORD_HEADER = struct.Struct("<BQ")
 _DECODERS = {GLOVE_FRAME_SCHEMA_NAME: decode_glove_frame, RIGID_BODY_SCHEMA_NAME: decode_rigid_body,
              HAND_POSE_SCHEMA_NAME: decode_hand_frame}  # fmt: skip
 
@@ -63,30 +68,36 @@ def scan_records(path: str) -> tuple[int, bool]:
         if f.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{path}: not an MCAP file (bad magic at byte 0)")
         pos = len(MAGIC)
-        while pos + 9 <= size:
+        while pos + _RECORD_HEADER.size <= size:
             f.seek(pos)
-            opcode, length = struct.unpack("<BQ", f.read(9))
-            end = pos + 9 + length
+            opcode, length = _RECORD_HEADER.unpack(f.read(_RECORD_HEADER.size))
+            end = pos + _RECORD_HEADER.size + length
             if end > size:
                 return pos, False
             if opcode == _OP_FOOTER:
-                return end, True
+                f.seek(end)
+                # A footer without the closing magic after it is a cut file: its summary cannot be trusted.
+                return (end, True) if f.read(len(MAGIC) + 1) == MAGIC else (pos, False)
             pos = end
         return pos, False
 
 
-class _Bounded:
-    """Read-only view of the first ``end`` bytes of a file."""
+@dataclass(frozen=True)
+class Damage:
+    """Something skipped while reading: ``offset`` (file byte of the record) and ``reason``."""
 
-    def __init__(self, f: IO[bytes], end: int) -> None:
-        self._f, self._end = f, end
+    offset: int
+    reason: str
 
-    def read(self, n: int = -1) -> bytes:
-        left = self._end - self._f.tell()
-        return self._f.read(left if n < 0 else min(n, max(left, 0)))
 
-    def tell(self) -> int:
-        return self._f.tell()
+def _parse_record(raw: bytes) -> Any:
+    """One framed record (opcode, length, body) → the mcap library's record object (chunks not opened)."""
+    import io
+
+    from mcap.stream_reader import StreamReader
+
+    reader = StreamReader(io.BytesIO(raw), skip_magic=True, emit_chunks=True, record_size_limit=None)
+    return next(iter(reader.records), None)
 
 
 class Recording:
@@ -104,29 +115,62 @@ class Recording:
             raise RecordingError(f"{self.path}: no such recording")
         self.complete_bytes, has_footer = scan_records(self.path)
         self.truncated = not has_footer
+        self.strict = strict
+        self._damage: dict[int, str] = {}
         if self.truncated and strict:
             raise RecordingError(
                 f"{self.path}: truncated: the file ends at byte {os.path.getsize(self.path)} without an MCAP footer "
                 f"(last complete record ends at byte {self.complete_bytes}); the writer did not finish"
             )
+        self._skipped: dict[str, None] = {}
         self._metadata: dict[str, dict[str, str]] | None = None
 
+    @property
+    def damage(self) -> list[Damage]:
+        """Damaged records skipped by the reads so far, in file order; empty for an intact file."""
+        return [Damage(offset, reason) for offset, reason in sorted(self._damage.items())]
+
+    @property
+    def skipped_messages(self) -> list[str]:
+        """Messages that did not decode in the reads so far, each with the reason."""
+        return list(self._skipped)
+
+    def _damaged(self, offset: int, reason: str) -> None:
+        if self.strict:
+            raise RecordingError(f"{self.path}: corrupt record at byte {offset}: {reason}")
+        self._damage[offset] = reason
+
     def records(self) -> Iterator[Any]:
-        """Every MCAP record (chunks opened, CRCs checked); ``RecordingError`` at a bad one."""
-        from mcap.exceptions import EndOfFile
-        from mcap.stream_reader import StreamReader
+        """Every MCAP record up to the footer, chunks opened and CRCs checked.
+
+        A damaged chunk or record is skipped and listed in ``damage`` (``RecordingError``
+        when ``strict``); a record that cannot be framed or parsed ends the walk there.
+        """
+        from mcap.stream_reader import breakup_chunk
 
         with open(self.path, "rb") as f:
-            reader = StreamReader(_Bounded(f, self.complete_bytes), validate_crcs=True)
-            it = reader.records
-            while True:
+            pos = len(MAGIC)
+            while pos + _RECORD_HEADER.size <= self.complete_bytes:
+                f.seek(pos)
+                header = f.read(_RECORD_HEADER.size)
+                opcode, length = _RECORD_HEADER.unpack(header)
+                raw = header + f.read(length)
                 try:
-                    record = next(it)
-                except (StopIteration, EndOfFile):
-                    return
+                    record = _parse_record(raw)
+                    inner = breakup_chunk(record, validate_crc=True) if opcode == _OP_CHUNK else None
                 except Exception as exc:  # any decoding failure of the mcap library is damage in the file
-                    raise RecordingError(f"{self.path}: corrupt record before byte {f.tell()}: {type(exc).__name__}: {exc}") from None
-                yield record
+                    self._damaged(pos, f"{type(exc).__name__}: {exc}")
+                    if opcode != _OP_CHUNK:
+                        break  # the framing itself may be wrong: nothing after it can be trusted
+                    pos += len(raw)
+                    continue
+                pos += len(raw)
+                if inner is not None:
+                    yield from inner
+                elif record is not None:
+                    yield record
+                if opcode == _OP_FOOTER:
+                    break
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
         """Messages in file order, decoded; ``topics`` limits them."""
@@ -141,7 +185,8 @@ class Recording:
                 channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
             elif isinstance(record, Message):
                 if record.channel_id not in channels:
-                    raise RecordingError(f"{self.path}: message at {record.log_time} ns on unknown channel {record.channel_id}")
+                    self._skip_message(f"{self.path}: message at {record.log_time} ns on unknown channel {record.channel_id}")
+                    continue
                 topic, schema = channels[record.channel_id]
                 if topics is not None and topic not in topics:
                     continue
@@ -151,8 +196,14 @@ class Recording:
                     decode = _DECODERS.get(schema)
                     value = decode(obj, where) if decode else obj
                 except MessageError as exc:
-                    raise RecordingError(str(exc)) from None
+                    self._skip_message(str(exc))
+                    continue
                 yield RecordedMessage(topic, schema, record.log_time, record.sequence, value)
+
+    def _skip_message(self, reason: str) -> None:
+        if self.strict:
+            raise RecordingError(reason)
+        self._skipped[reason] = None
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name."""
@@ -198,7 +249,10 @@ class Recording:
         return counts
 
     def glove_frame_count(self, hand: HandSide | str | None = None) -> int | None:
-        """Glove frames in the file (of ``hand``, or all) from its summary statistics; ``None`` when truncated."""
+        """Glove frames in the file (of ``hand``, or all) from its summary statistics.
+
+        ``None`` when the file is truncated or its summary is unreadable (``RecordingError`` then when ``strict``).
+        """
         if self.truncated:
             return None
         from mcap.reader import make_reader
@@ -207,7 +261,9 @@ class Recording:
             try:
                 summary = make_reader(f).get_summary()
             except Exception as exc:  # a footer that points at garbage
-                raise RecordingError(f"{self.path}: unreadable summary section: {type(exc).__name__}: {exc}") from None
+                if self.strict:
+                    raise RecordingError(f"{self.path}: unreadable summary section: {type(exc).__name__}: {exc}") from None
+                return None
         if summary is None or summary.statistics is None:
             return None
         topic = None if hand is None else f"/glove/{HandSide.parse(hand).value}/imu"

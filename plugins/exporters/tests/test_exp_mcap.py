@@ -167,8 +167,14 @@ def test_corrupt_and_foreign_files_get_clear_errors(full_file, tmp_path):
     data[chunk.chunk_start_offset + chunk.chunk_length - 40] ^= 0xFF
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    with pytest.raises(RecordingError, match=r"bad.mcap: corrupt record"):
-        list(Recording(bad).messages())
+    with pytest.raises(RecordingError, match=r"bad.mcap: corrupt record at byte %d" % chunk.chunk_start_offset):
+        list(Recording(bad, strict=True).messages())
+    # Without strict the damaged chunk is skipped, named, and everything else is read.
+    damaged = Recording(bad)
+    got = sum(1 for _ in damaged.messages())
+    whole = sum(1 for _ in Recording(path).messages())
+    assert 0 < got < whole
+    assert [d.offset for d in damaged.damage] == [chunk.chunk_start_offset] and "corrupt" in damaged.damage[0].reason.lower()
     text = tmp_path / "notes.mcap"
     text.write_text("hello")
     with pytest.raises(RecordingError, match=r"notes.mcap: not an MCAP file"):
