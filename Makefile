@@ -7,11 +7,11 @@ PIP_INSTALL := $(PY) -m pip install --quiet --constraint constraints.txt
 
 .PHONY: demo test test-slow bench docs install proto clean
 
-$(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins/exporters/pyproject.toml plugins/retarget/pyproject.toml
+$(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins/exporters/pyproject.toml plugins/retarget/pyproject.toml plugins/leap_hardware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) --upgrade pip
 	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e '.[pc,dev,viewer]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget
+	$(PIP_INSTALL) -e '.[pc,dev,viewer]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget -e plugins/leap_hardware
 	touch $(STAMP)
 
 install: $(STAMP)

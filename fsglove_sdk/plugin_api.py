@@ -10,6 +10,7 @@ group                  the entry point loads
 ``fsglove.trackers``   a ``Tracker`` class (dorsal rigid-body poses)
 ``fsglove.exporters``  an ``Exporter`` class (writes hand frames to files)
 ``fsglove.retargeters`` a ``Retargeter`` class (hand → robot joints)
+``fsglove.robot_outputs`` a ``RobotOutput`` class (robot joints → hardware)
 =====================  ==================================================
 
 Every plugin class declares ``api_version = "<major>.<minor>"``; the registry
@@ -19,6 +20,7 @@ loads it only when its major equals ``API_VERSION``'s and its minor is not newer
 from __future__ import annotations
 
 import abc
+from dataclasses import dataclass
 from collections.abc import Iterator, Mapping
 from typing import Any, ClassVar
 
@@ -30,7 +32,8 @@ GROUP_SOURCES = "fsglove.sources"
 GROUP_TRACKERS = "fsglove.trackers"
 GROUP_EXPORTERS = "fsglove.exporters"
 GROUP_RETARGETERS = "fsglove.retargeters"
-GROUPS = (GROUP_SOURCES, GROUP_TRACKERS, GROUP_EXPORTERS, GROUP_RETARGETERS)
+GROUP_ROBOT_OUTPUTS = "fsglove.robot_outputs"
+GROUPS = (GROUP_SOURCES, GROUP_TRACKERS, GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_ROBOT_OUTPUTS)
 
 
 class Plugin(abc.ABC):
@@ -153,3 +156,68 @@ class Retargeter(Plugin):
     @abc.abstractmethod
     def retarget(self, frame: Any) -> Mapping[str, float]:
         """Joint name → position (rad or m) for one hand frame."""
+
+
+@dataclass(frozen=True)
+class RobotTelemetry:
+    """What a robot output last measured on its hardware.
+
+    Attributes:
+        time_ns: Host time of the measurement, ns.
+        joint_names: Order of the arrays.
+        positions: ``(J,)`` measured joint positions in the retargeter's (model) frame, rad.
+        currents: ``(J,)`` motor currents, A (NaN where the hardware does not report one).
+    """
+
+    time_ns: int
+    joint_names: tuple[str, ...]
+    positions: Any
+    currents: Any
+
+
+class RobotOutput(Plugin):
+    """Drives a robot hand from retargeted joint positions, with its own safety layer.
+
+    ``robots`` lists the robot config names it drives (``"leap_right"``). Lifecycle:
+    ``open`` → ``start`` (connect, configure, torque on, ramp from the measured pose) →
+    ``command`` once per frame → ``close`` (torque off). ``close`` is idempotent and must be
+    safe to call after any error; use the output as a context manager.
+    """
+
+    robots: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def open(cls, robot: str, port: str, options: Mapping[str, Any] | None = None) -> "RobotOutput":
+        """An output for ``robot`` on ``port`` (not yet connected); ``options`` are plugin specific."""
+        raise NotImplementedError(f"{cls.__name__} cannot be opened by robot name and port")
+
+    @classmethod
+    def simulator(cls, robot: str, options: Mapping[str, Any] | None = None) -> Any:
+        """A simulated device for ``robot``: a context manager with a ``port`` attribute to ``open``."""
+        raise NotImplementedError(f"{cls.__name__} has no simulated device")
+
+    @abc.abstractmethod
+    def start(self) -> None:
+        """Connect, check the hardware, configure it and move to the first command safely."""
+
+    @abc.abstractmethod
+    def command(self, joints: Mapping[str, float], time_ns: int) -> None:
+        """Send joint name → position (rad, the retargeter's model frame) taken at host time ``time_ns``."""
+
+    @abc.abstractmethod
+    def telemetry(self) -> RobotTelemetry | None:
+        """The latest measurement, or ``None`` before the first."""
+
+    @abc.abstractmethod
+    def stats(self) -> Mapping[str, Any]:
+        """Counters and state for display: packets, errors, safety interventions."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Stop driving the hardware (torque off) and release the port. Idempotent."""
+
+    def __enter__(self) -> "RobotOutput":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -14,12 +14,14 @@ from fsglove_sdk.plugin_api import (
     API_VERSION,
     GROUP_EXPORTERS,
     GROUP_RETARGETERS,
+    GROUP_ROBOT_OUTPUTS,
     GROUP_SOURCES,
     GROUP_TRACKERS,
     GROUPS,
     Exporter,
     Plugin,
     Retargeter,
+    RobotOutput,
     Source,
     Tracker,
 )
@@ -29,6 +31,7 @@ _BASE_FOR_GROUP: dict[str, type[Plugin]] = {
     GROUP_TRACKERS: Tracker,
     GROUP_EXPORTERS: Exporter,
     GROUP_RETARGETERS: Retargeter,
+    GROUP_ROBOT_OUTPUTS: RobotOutput,
 }
 
 

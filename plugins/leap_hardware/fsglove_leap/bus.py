@@ -1,0 +1,190 @@
+"""Dynamixel Protocol 2.0 bus I/O on ``dynamixel-sdk``: the thin layer the LEAP output drives.
+
+Opens the port, pings servos, writes registers (checked), sync-writes Goal Position and
+sync-reads Present Current/Velocity/Position. Failed or corrupt status packets are counted
+and the read returns ``None``; a port that cannot be opened, a servo that does not answer,
+or a port that disappears raises ``LeapBusError`` with a one-line message naming it.
+"""
+
+from __future__ import annotations
+
+import termios
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import dynamixel_sdk as dxl
+import numpy as np
+import serial
+
+from fsglove_leap import control_table as ct
+
+
+_IO_ERRORS = (serial.SerialException, OSError, termios.error)
+"""What pyserial and termios raise when the port disappears under an open handle."""
+
+
+class LeapBusError(RuntimeError):
+    """The bus cannot be used: wrong port, missing servo, lost port, refused write."""
+
+
+@dataclass
+class BusCounters:
+    """Traffic and failures on the bus."""
+
+    goal_writes: int = 0
+    reads_ok: int = 0
+    rx_corrupt: int = 0
+    rx_timeout: int = 0
+    rx_other: int = 0
+    servo_errors: int = 0
+
+
+class _Port(dxl.PortHandler):
+    """``PortHandler`` whose status-packet timeout uses the adapter's real USB latency timer.
+
+    The SDK assumes the FTDI default of 16 ms (twice that per packet); a U2D2 set to 1 ms
+    (see docs/teleop.md) lets a missing status packet cost a few ms instead of ~34.
+    """
+
+    def __init__(self, port_name: str, latency_timer_ms: float) -> None:
+        super().__init__(port_name)
+        self.latency_timer_ms = latency_timer_ms
+
+    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802 (SDK name)
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * self.latency_timer_ms + 2.0
+
+
+def _id_list(ids: Sequence[int]) -> str:
+    """``0–15`` for a contiguous run, else ``3, 7``."""
+    ids = sorted(ids)
+    if len(ids) > 2 and ids == list(range(ids[0], ids[-1] + 1)):
+        return f"{ids[0]}–{ids[-1]}"
+    return ", ".join(str(i) for i in ids)
+
+
+class DynamixelBus:
+    """One serial port with a fixed set of Protocol 2.0 servos.
+
+    Args:
+        port: Serial device (``/dev/ttyUSB0``, or a simulated bus's pty).
+        ids: Servo IDs, in the order of every array this class takes or returns.
+        baudrate: Line rate (LEAP: 4 Mbaud).
+        latency_timer_ms: The USB adapter's latency timer, ms (sets status timeouts).
+    """
+
+    def __init__(self, port: str, ids: Sequence[int], baudrate: int = 4_000_000, latency_timer_ms: float = 16.0) -> None:
+        self.port_name = port
+        self.ids = tuple(int(i) for i in ids)
+        self.baudrate = baudrate
+        self.counters = BusCounters()
+        self._port = _Port(port, latency_timer_ms)
+        self._ph = dxl.PacketHandler(2.0)
+        self._goal = dxl.GroupSyncWrite(self._port, self._ph, ct.GOAL_POSITION.address, ct.GOAL_POSITION.size)
+        for i in self.ids:
+            self._goal.addParam(i, [0, 0, 0, 0])
+        blk = ct.PRESENT_BLOCK
+        self._present = dxl.GroupSyncRead(self._port, self._ph, blk.address, blk.size)
+        for i in self.ids:
+            self._present.addParam(i)
+        self.is_open = False
+
+    def _lost(self, exc: BaseException) -> LeapBusError:
+        return LeapBusError(f"{self.port_name}: serial port lost ({exc}); is the adapter unplugged?")
+
+    def open(self) -> None:
+        """Open the port at ``baudrate``; ``LeapBusError`` naming the port if it cannot be."""
+        try:
+            ok = self._port.setBaudRate(self.baudrate)
+        except (*_IO_ERRORS, ValueError) as exc:
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise LeapBusError(f"{self.port_name}: cannot open serial port ({reason})") from None
+        if not ok:
+            raise LeapBusError(f"{self.port_name}: baud rate {self.baudrate} is not one Dynamixel servos support")
+        self.is_open = True
+
+    def ping_all(self, attempts: int = 2) -> dict[int, int]:
+        """Ping every servo (``attempts`` tries each); servo id → model number. ``LeapBusError`` naming the IDs that never answered."""
+        models: dict[int, int] = {}
+        missing = list(self.ids)
+        for _ in range(attempts):
+            for i in list(missing):
+                try:
+                    model, result, _ = self._ph.ping(self._port, i)
+                except _IO_ERRORS as exc:
+                    raise self._lost(exc) from None
+                if result == dxl.COMM_SUCCESS:
+                    models[i] = model
+                    missing.remove(i)
+        if missing:
+            raise LeapBusError(f"{self.port_name}: no answer from servo ID {_id_list(missing)} "
+                               f"(expected IDs {_id_list(self.ids)}); check power, wiring, baud rate and IDs")  # fmt: skip
+        return models
+
+    def write(self, reg: ct.Register, values: int | Sequence[int], ids: Sequence[int] | None = None) -> None:
+        """Write ``reg`` on each servo (one value, or one per id) and check every status packet."""
+        ids = self.ids if ids is None else tuple(ids)
+        vals = [int(values)] * len(ids) if np.ndim(values) == 0 else [int(v) for v in values]
+        fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[reg.size]
+        for i, v in zip(ids, vals):
+            try:
+                result, error = fn(self._port, i, reg.address, ct.to_unsigned(v, reg.size))
+            except _IO_ERRORS as exc:
+                raise self._lost(exc) from None
+            if result != dxl.COMM_SUCCESS:
+                raise LeapBusError(f"{self.port_name}: servo {i} did not confirm {reg.name} = {v} ({self._ph.getTxRxResult(result)})")
+            if error:
+                self.counters.servo_errors += 1
+                raise LeapBusError(f"{self.port_name}: servo {i} refused {reg.name} = {v} ({self._ph.getRxPacketError(error)})")
+
+    def broadcast_torque_off(self) -> None:
+        """One broadcast Torque Enable = 0 packet (no status packets come back)."""
+        try:
+            self._ph.write1ByteTxOnly(self._port, dxl.BROADCAST_ID, ct.TORQUE_ENABLE.address, 0)
+        except _IO_ERRORS as exc:
+            raise self._lost(exc) from None
+
+    def sync_write_goals(self, ticks: np.ndarray) -> None:
+        """One Sync Write of Goal Position (ticks, one per id)."""
+        for i, t in zip(self.ids, ticks.tolist()):
+            self._goal.changeParam(i, list(ct.to_unsigned(t, 4).to_bytes(4, "little")))
+        try:
+            result = self._goal.txPacket()
+        except _IO_ERRORS as exc:
+            raise self._lost(exc) from None
+        if result != dxl.COMM_SUCCESS:
+            raise LeapBusError(f"{self.port_name}: goal position sync write failed ({self._ph.getTxRxResult(result)})")
+        self.counters.goal_writes += 1
+
+    def sync_read_present(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(position ticks, velocity units, current mA)`` per id, or ``None`` (counted) when a status packet failed."""
+        try:
+            result = self._present.txRxPacket()
+        except _IO_ERRORS as exc:
+            raise self._lost(exc) from None
+        if result != dxl.COMM_SUCCESS:
+            if result == dxl.COMM_RX_CORRUPT:
+                self.counters.rx_corrupt += 1
+            elif result == dxl.COMM_RX_TIMEOUT:
+                self.counters.rx_timeout += 1
+            else:
+                self.counters.rx_other += 1
+            return None
+        n = len(self.ids)
+        pos, vel, cur = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        get = self._present.getData
+        for k, i in enumerate(self.ids):
+            cur[k] = ct.to_signed(get(i, ct.PRESENT_CURRENT.address, 2), 2)
+            vel[k] = ct.to_signed(get(i, ct.PRESENT_VELOCITY.address, 4), 4)
+            pos[k] = ct.to_signed(get(i, ct.PRESENT_POSITION.address, 4), 4)
+        self.counters.reads_ok += 1
+        return pos, vel, cur
+
+    def close(self) -> None:
+        """Close the port. Idempotent; a port that is already gone is not an error here."""
+        if self.is_open:
+            self.is_open = False
+            try:
+                self._port.closePort()
+            except _IO_ERRORS:
+                pass
