@@ -1,12 +1,16 @@
-"""The hand-off between a source's reader threads and its consumer.
+"""The hand-off between a producer thread (a source's reader, a pipeline stage) and its consumer.
 
-Bounded: when the consumer falls behind, the oldest frames go and are counted,
-so a slow consumer never stalls the reader (and never sees frames from long ago).
+Bounded: when the consumer falls behind, the oldest items go and are counted, so a
+slow consumer never stalls the producer and always gets the newest data. Every wait
+has a deadline: a consumer that sees nothing for ``idle_timeout_s`` gets a
+``SourceIdleError`` naming the queue instead of waiting forever.
 """
 
 from __future__ import annotations
 
+import math
 import threading
+import time
 from collections import deque
 from collections.abc import Iterable, Iterator
 from typing import Generic, TypeVar
@@ -14,27 +18,52 @@ from typing import Generic, TypeVar
 T = TypeVar("T")
 
 
+class SourceIdleError(TimeoutError):
+    """Nothing arrived for longer than the idle limit; the message names the source and the limit."""
+
+
+class QueueClosed(Exception):
+    """``FrameQueue.get`` on a queue that is closed and drained."""
+
+
 class FrameQueue(Generic[T]):
-    """A bounded, closable queue; iterate it to consume.
+    """A bounded, closable, drop-oldest queue; iterate it (or ``get``) to consume.
 
     Args:
-        maxlen: Frames held at most; beyond it the oldest are dropped (``dropped`` counts them).
+        maxlen: Items held at most; beyond it the oldest are dropped (``dropped`` counts them).
+        idle_timeout_s: Longest wait for the next item before iteration raises
+            ``SourceIdleError``, s; ``math.inf`` only where the caller has its own deadline.
+        name: What the queue carries, for error messages (e.g. ``"grpc://pi:50051"``).
     """
 
-    def __init__(self, maxlen: int) -> None:
+    def __init__(self, maxlen: int, idle_timeout_s: float = math.inf, name: str = "frame queue") -> None:
         if maxlen < 1:
             raise ValueError(f"FrameQueue: maxlen must be >= 1, got {maxlen}")
+        if not idle_timeout_s > 0:
+            raise ValueError(f"FrameQueue: idle_timeout_s must be > 0, got {idle_timeout_s}")
         self._items: deque[T] = deque()
         self._maxlen = maxlen
         self._cond = threading.Condition()
         self._closed = False
         self._error: BaseException | None = None
+        self.idle_timeout_s = idle_timeout_s
+        self.name = name
         self.dropped = 0
+        self.put_count = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     def put_many(self, items: Iterable[T]) -> None:
-        """Append frames (dropping the oldest beyond ``maxlen``) and wake the consumer."""
+        """Append items (dropping the oldest beyond ``maxlen``) and wake the consumer."""
         with self._cond:
+            before = len(self._items)
             self._items.extend(items)
+            self.put_count += len(self._items) - before
             excess = len(self._items) - self._maxlen
             for _ in range(max(excess, 0)):
                 self._items.popleft()
@@ -45,21 +74,36 @@ class FrameQueue(Generic[T]):
         self.put_many((item,))
 
     def close(self, error: BaseException | None = None) -> None:
-        """End the iteration after the queued frames; with ``error``, iteration raises it instead of ending."""
+        """End the iteration after the queued items; with ``error``, iteration raises it instead of ending."""
         with self._cond:
             self._closed = True
             self._error = self._error or error
             self._cond.notify_all()
 
+    def get(self, timeout_s: float) -> T | None:
+        """The oldest item, waiting at most ``timeout_s``; ``None`` on timeout.
+
+        Raises ``QueueClosed`` once closed and drained (the close error instead, if one was given).
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not self._items and not self._closed:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(None if math.isinf(left) else left)
+            if self._items:
+                return self._items.popleft()
+            if self._error is not None:
+                raise self._error
+            raise QueueClosed(self.name)
+
     def __iter__(self) -> Iterator[T]:
         while True:
-            with self._cond:
-                while not self._items and not self._closed:
-                    self._cond.wait()
-                if not self._items:
-                    if self._error is not None:
-                        raise self._error
-                    return
-                batch = list(self._items)
-                self._items.clear()
-            yield from batch
+            try:
+                item = self.get(self.idle_timeout_s)
+            except QueueClosed:
+                return
+            if item is None:
+                raise SourceIdleError(f"{self.name}: nothing received for {self.idle_timeout_s:g} s")
+            yield item

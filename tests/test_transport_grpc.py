@@ -17,7 +17,7 @@ from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2 as pb
 from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2_grpc as pb_grpc
 from fsglove_sdk.transport.client import GloveClient, make_channel
-from fsglove_sdk.transport.client_source import GrpcGloveSource, TransportError
+from fsglove_sdk.transport.client_source import DEFAULT_WINDOW, GrpcGloveSource, TransportError
 from fsglove_sdk.transport.convert import frame_to_message
 from fsglove_sdk.transport.server import GloveServer
 from transport_fixtures import TickingSource, expected_quat, make_frame
@@ -104,7 +104,7 @@ def test_slow_client_loses_frames_without_slowing_another(server):
     t = threading.Thread(target=read_slowly, daemon=True)
     t.start()
     with GrpcGloveSource(f"127.0.0.1:{server.port}") as fast:
-        time.sleep(0.5)
+        _collect(fast, 0.5)  # a consumer that stops reading loses frames (flow control): keep reading
         start_rate = time.monotonic()
         frames = _collect(fast, 2.5)
         elapsed = time.monotonic() - start_rate
@@ -258,3 +258,57 @@ def test_from_spec_errors_name_the_problem():
         GrpcGloveSource.from_spec("nohost")
     with pytest.raises(ValueError, match="ca file"):
         GrpcGloveSource.from_spec("//h:1?ca=/no/such.pem")
+
+
+def test_a_consumer_at_half_rate_gets_fresh_frames_and_the_drops_as_gaps(server):
+    """Flow control: at most ``window`` frames wait for a slow consumer, so its newest frame stays young.
+
+    The consumer takes a frame every 20 ms from a 100 Hz glove. Whatever the machine's load,
+    what it holds is bounded by the window (4 frames × 20 ms) plus delivery; the frames it
+    could not take are dropped at the server and each one is reported as missing in a gap.
+    """
+    with GrpcGloveSource(f"127.0.0.1:{server.port}") as src:
+        frames, ages = [], []
+        end = time.monotonic() + 4.0
+        for frame in src.frames():
+            ages.append(time.monotonic_ns() - frame.frame_time_ns)
+            frames.append(frame)
+            time.sleep(0.02)
+            if time.monotonic() > end:
+                break
+        counters = src.counters
+    seqs = [f.seq for f in frames]
+    span = seqs[-1] - seqs[0] + 1
+    assert counters.server_dropped > 0 and counters.missing >= span - len(frames) > 0
+    # Age bound from the contract: the window's frames, each held for one consumer period, plus
+    # a generous allowance for delivery on a loaded machine — not seconds of backlog.
+    window_s = DEFAULT_WINDOW * 0.02
+    assert np.median(ages[50:]) / 1e9 < window_s + 0.1, np.median(ages[50:]) / 1e6
+    assert max(ages[-20:]) / 1e9 < window_s + 0.5
+
+
+def test_silent_server_ends_the_stream_with_a_named_idle_error():
+    from fsglove_sdk.frame_queue import SourceIdleError
+
+    srv = GloveServer(TickingSource(count=20), "127.0.0.1:0").start()
+    try:
+        src = GrpcGloveSource.from_spec(f"//127.0.0.1:{srv.port}?idle=0.5")
+        got = []
+        with pytest.raises(SourceIdleError, match=rf"grpc://127.0.0.1:{srv.port}: nothing received for 0.5 s"):
+            for f in src.frames():
+                got.append(f)
+        # The frames published after the client subscribed, then silence.
+        assert got and got[-1].seq == 19
+        src.close()
+    finally:
+        srv.stop()
+
+
+def test_unreachable_server_ends_with_an_idle_error_not_a_hang():
+    from fsglove_sdk.frame_queue import SourceIdleError
+
+    src = GrpcGloveSource("127.0.0.1:1", idle_timeout_s=0.5, reconnect_min_s=0.05)
+    with pytest.raises(SourceIdleError):
+        next(iter(src.frames()))
+    assert src.counters.reconnects >= 1 and "UNAVAILABLE" in src.counters.last_error
+    src.close()

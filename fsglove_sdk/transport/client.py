@@ -110,3 +110,7 @@ class GloveClient:
     def stream(self, max_batch: int = 0) -> "grpc.Call | Iterator[pb.FrameBatch]":
         """The frame stream call (iterate it for batches; ``cancel()`` ends it)."""
         return self.stub.StreamFrames(pb.StreamRequest(max_batch=max_batch), metadata=self.metadata)
+
+    def subscribe(self, credit: "Iterator[pb.StreamCredit]") -> "grpc.Call | Iterator[pb.FrameBatch]":
+        """The flow-controlled frame stream: the server sends only the frames ``credit`` grants."""
+        return self.stub.Subscribe(credit, metadata=self.metadata)

@@ -9,11 +9,23 @@ clock with the current offset estimate, and ``clock_offset_ns`` becomes the
 IMU-device → local offset; device times are left as the IMU stamped them.
 
 Sequence jumps, reconnects and server restarts are recorded as ``StreamGap``s.
+
+Flow control: the stream is a ``Subscribe`` call under credit. The client grants
+``window`` frames, and one more for each frame its consumer takes, so at most
+``window`` frames are ever in flight or queued here: a consumer slower than the
+glove gets the newest frames (the server drops the older ones and says so, and the
+holes become gaps), never a growing backlog. A server without ``Subscribe`` is
+streamed with ``StreamFrames`` instead.
+
+Every wait has a deadline: when no frame arrives for ``idle_timeout_s`` (server
+silent, unreachable or not streaming), ``frames()`` raises ``SourceIdleError``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import queue
 import threading
 import time
 from collections import deque
@@ -40,8 +52,42 @@ _FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, gr
 """Refusals that retrying cannot fix."""
 
 
+DEFAULT_WINDOW = 4
+"""Frames in flight or queued at most (40 ms at 100 Hz): what a slow consumer's newest frame can lag by."""
+
+DEFAULT_IDLE_S = 10.0
+"""Silence after which ``frames()`` gives up, s."""
+
+
 class TransportError(RuntimeError):
     """The stream cannot continue (refused token, incompatible server); the text says why."""
+
+
+class _Credit:
+    """The request stream of one ``Subscribe`` call: the first grant, then the consumer's."""
+
+    def __init__(self, window: int, max_batch: int = 0) -> None:
+        self._grants: queue.SimpleQueue[int | None] = queue.SimpleQueue()
+        self._first = pb.StreamCredit(frames=window, max_batch=max_batch)
+        self._closed = False
+
+    def grant(self, frames: int) -> None:
+        self._grants.put(frames)
+
+    def close(self) -> None:
+        self._closed = True
+        self._grants.put(None)
+
+    def __iter__(self) -> Iterator[pb.StreamCredit]:
+        yield self._first
+        while not self._closed:
+            try:
+                frames = self._grants.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if frames is None:
+                return
+            yield pb.StreamCredit(frames=frames)
 
 
 @dataclass(frozen=True)
@@ -116,6 +162,9 @@ class GrpcGloveSource(Source):
         tls: Use TLS; ``root_certs`` (PEM) signs the server certificate (system roots if ``None``),
             ``server_name`` overrides the name checked against it.
         queue_frames: Frames buffered for ``frames()``; past that the oldest are dropped and counted.
+        window: Frames in flight or queued at most (flow-control credit); larger for lossless
+            recording over a high-latency link, smaller for fresher frames.
+        idle_timeout_s: ``frames()`` raises ``SourceIdleError`` after this long without a frame, s.
         reconnect_min_s / reconnect_max_s: Backoff range between connection attempts, s.
         clock_interval_s: Period of clock probes, s; ``clock_burst`` probes run at each connect.
         health_interval_s: Period of health polls, s.
@@ -134,6 +183,8 @@ class GrpcGloveSource(Source):
         root_certs: bytes | None = None,
         server_name: str | None = None,
         queue_frames: int = 1000,
+        window: int = DEFAULT_WINDOW,
+        idle_timeout_s: float = DEFAULT_IDLE_S,
         reconnect_min_s: float = 0.1,
         reconnect_max_s: float = 5.0,
         clock_interval_s: float = 1.0,
@@ -143,6 +194,8 @@ class GrpcGloveSource(Source):
     ) -> None:
         if not target or ":" not in target:
             raise ValueError(f"grpc source needs host:port, got {target!r}")
+        if window < 1:
+            raise ValueError(f"grpc source: window must be >= 1 frame, got {window}")
         self.target = target
         self._token = token
         self._tls = tls
@@ -161,7 +214,9 @@ class GrpcGloveSource(Source):
         self.clock = ClockOffsetEstimator()
         self.remote_info: RemoteInfo | None = None
         self._health = [ImuHealth(imu=k) for k in range(NUM_IMUS)]
-        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames)
+        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames, idle_timeout_s, f"grpc://{target}")
+        self._window = int(window)
+        self._credit: _Credit | None = None
         self._closed = threading.Event()
         self._connected = threading.Event()
         self._client: GloveClient | None = None
@@ -170,13 +225,14 @@ class GrpcGloveSource(Source):
         self._last: tuple[int, int, int] | None = None  # (session, seq, local frame time)
         self._reconnected = False
         self._period_ns = 0.0
+        self._legacy = False
         self._threads: list[threading.Thread] = []
         if start:
             self.start()
 
     @classmethod
     def from_spec(cls, spec: str) -> "GrpcGloveSource":
-        """``//host:port?token=T&token_file=F&tls=1&ca=ca.pem&server_name=N&queue=1000``."""
+        """``//host:port?token=T&token_file=F&tls=1&ca=ca.pem&server_name=N&queue=1000&window=4&idle=10``."""
         parts = urlsplit("grpc:" + spec.strip())
         if not parts.hostname:
             raise ValueError(f"grpc source {spec!r}: expected //host:port")
@@ -185,7 +241,7 @@ class GrpcGloveSource(Source):
         except ValueError as exc:
             raise ValueError(f"grpc source {spec!r}: {exc}") from None
         q = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
-        known = {"token", "token_file", "tls", "ca", "server_name", "queue"}
+        known = {"token", "token_file", "tls", "ca", "server_name", "queue", "window", "idle"}
         unknown = sorted(set(q) - known)
         if unknown:
             raise ValueError(f"grpc source {spec!r}: unknown option(s) {unknown}; known: {sorted(known)}")
@@ -204,10 +260,15 @@ class GrpcGloveSource(Source):
         tls = q.get("tls", "0").lower() in ("1", "true", "yes") or root is not None
         host = parts.hostname if ":" not in parts.hostname else f"[{parts.hostname}]"
         try:
-            queue = int(q.get("queue", 1000))
+            queue_frames = int(q.get("queue", 1000))
+            window = int(q.get("window", DEFAULT_WINDOW))
+            idle = float(q.get("idle", DEFAULT_IDLE_S))
         except ValueError:
-            raise ValueError(f"grpc source {spec!r}: queue must be an integer, got {q['queue']!r}") from None
-        return cls(f"{host}:{port}", token=token, tls=tls, root_certs=root, server_name=q.get("server_name"), queue_frames=queue)
+            raise ValueError(f"grpc source {spec!r}: queue and window must be integers, idle a number of seconds") from None
+        if not (queue_frames >= 1 and window >= 1 and idle > 0 and not math.isnan(idle)):
+            raise ValueError(f"grpc source {spec!r}: queue and window must be >= 1 and idle > 0 s")
+        return cls(f"{host}:{port}", token=token, tls=tls, root_certs=root, server_name=q.get("server_name"),
+                   queue_frames=queue_frames, window=window, idle_timeout_s=idle)  # fmt: skip
 
     def start(self) -> None:
         """Start the stream and control threads."""
@@ -227,8 +288,16 @@ class GrpcGloveSource(Source):
         return self._connected.wait(timeout_s)
 
     def frames(self) -> Iterator[GloveFrame]:
-        """Frames in order across reconnects; ends on ``close()``; raises ``TransportError`` if refused."""
-        return iter(self._queue)
+        """Frames in order across reconnects; ends on ``close()``.
+
+        Raises ``TransportError`` if refused, ``SourceIdleError`` after ``idle_timeout_s`` without a frame.
+        Each frame taken earns the server's credit for one more.
+        """
+        for frame in self._queue:
+            credit = self._credit
+            if credit is not None:
+                credit.grant(1)
+            yield frame
 
     def health(self) -> list[ImuHealth]:
         """Last polled per-IMU health of the remote glove (16 entries, ``last_seen_ns`` on the local clock)."""
@@ -264,7 +333,7 @@ class GrpcGloveSource(Source):
                 for _ in range(self._clock_burst):
                     self._probe(client)
                 self._client = client
-                call = client.stream()
+                call = self._open_stream(client)
                 self._call = call
                 if self._closed.is_set():
                     call.cancel()
@@ -285,6 +354,9 @@ class GrpcGloveSource(Source):
                 self._connected.clear()
                 self._client = None
                 self._call = None
+                if self._credit is not None:
+                    self._credit.close()
+                    self._credit = None
                 client.channel.close()
             if self._closed.is_set():
                 break
@@ -294,6 +366,30 @@ class GrpcGloveSource(Source):
             log.warning("grpc://%s: %s; reconnecting in %.2f s", self.target, reason, delay)
             self._closed.wait(delay)
             delay = min(delay * 2.0, self._reconnect[1])
+
+    def _open_stream(self, client: GloveClient) -> "grpc.Call":
+        """``Subscribe`` under credit; ``StreamFrames`` when the server predates it."""
+        if self.remote_info is not None and not self._legacy:
+            credit = _Credit(self._window)
+            call = client.subscribe(iter(credit))
+            self._call = call  # so close() can cancel it while it waits for the first batch
+            if self._closed.is_set():
+                call.cancel()
+            try:
+                # The first batch (or the refusal) tells whether the server knows Subscribe.
+                first = next(call)
+            except grpc.RpcError as exc:
+                credit.close()
+                if exc.code() != grpc.StatusCode.UNIMPLEMENTED:
+                    raise
+                self._legacy = True
+            except StopIteration:
+                credit.close()
+                return iter(())
+            else:
+                self._credit = credit
+                return _Prepended(first, call)
+        return client.stream()
 
     def _run_control(self) -> None:
         next_health = 0.0
@@ -377,3 +473,20 @@ class GrpcGloveSource(Source):
     def _fail(self, error: TransportError) -> None:
         log.error("%s", error)
         self._queue.close(error)
+
+
+class _Prepended:
+    """A streaming call with its first message already taken: iterates it again, cancels the call."""
+
+    def __init__(self, first: pb.FrameBatch, call: "grpc.Call") -> None:
+        self._first: pb.FrameBatch | None = first
+        self._call = call
+
+    def __iter__(self) -> Iterator[pb.FrameBatch]:
+        if self._first is not None:
+            first, self._first = self._first, None
+            yield first
+        yield from self._call
+
+    def cancel(self) -> bool:
+        return self._call.cancel()

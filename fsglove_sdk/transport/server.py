@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import hmac
 import logging
+import math
 import os
 import secrets
 import threading
@@ -47,6 +48,9 @@ DEFAULT_QUEUE_FRAMES = 200
 
 DEFAULT_MAX_BATCH = 32
 """Most frames sent in one ``FrameBatch``."""
+
+SUBSCRIBE_QUEUE_FRAMES = 16
+"""Frames kept for a ``Subscribe`` client while it has no credit (its newest are sent when credit comes)."""
 
 KEEPALIVE_OPTIONS = (
     ("grpc.keepalive_time_ms", 10_000),
@@ -99,15 +103,26 @@ SourceFactory = Callable[[Any], Source]
 
 
 class _Subscription:
-    """One client's bounded frame queue. Drops oldest when full; counts the drops."""
+    """One client's bounded frame queue. Drops oldest when full; counts the drops.
 
-    __slots__ = ("_queue", "_cond", "dropped", "closed")
+    With credit (``Subscribe``), at most the granted number of frames leave the queue;
+    when the client has less credit than frames wait, the newest go and the older
+    ones are dropped, so a slow client's frames stay fresh.
+    """
 
-    def __init__(self, maxlen: int) -> None:
+    __slots__ = ("_queue", "_cond", "dropped", "closed", "credit")
+
+    def __init__(self, maxlen: int, credit: float = math.inf) -> None:
         self._queue: deque[bytes] = deque(maxlen=maxlen)
         self._cond = threading.Condition()
         self.dropped = 0
         self.closed = False
+        self.credit = credit
+
+    def grant(self, frames: int) -> None:
+        with self._cond:
+            self.credit += frames
+            self._cond.notify()
 
     def put(self, item: bytes) -> None:
         with self._cond:
@@ -118,9 +133,14 @@ class _Subscription:
 
     def take(self, max_n: int, timeout_s: float) -> list[bytes]:
         with self._cond:
-            if not self._queue and not self.closed:
+            if (not self._queue or self.credit < 1) and not self.closed:
                 self._cond.wait(timeout_s)
-            n = min(max_n, len(self._queue))
+            allowed = min(max_n, self.credit)
+            while len(self._queue) > allowed:
+                self._queue.popleft()
+                self.dropped += 1
+            n = len(self._queue)
+            self.credit -= n
             return [self._queue.popleft() for _ in range(n)]
 
     def close(self) -> None:
@@ -327,11 +347,11 @@ class GloveServer:
             for sub in subs:
                 sub.put(data)
 
-    def _subscribe(self) -> _Subscription | None:
+    def _subscribe(self, maxlen: int, credit: float = math.inf) -> _Subscription | None:
         with self._lock:
             if len(self._state.subscribers) >= self._max_clients or self._stopping.is_set():
                 return None
-            sub = _Subscription(self._queue_frames)
+            sub = _Subscription(maxlen, credit)
             self._state.subscribers = [*self._state.subscribers, sub]
             return sub
 
@@ -348,8 +368,35 @@ class GloveServer:
     # RPC handlers -----------------------------------------------------------
 
     def stream_frames(self, request: pb.StreamRequest, context: grpc.ServicerContext):
-        max_batch = min(request.max_batch or self._max_batch, self._max_batch)
-        sub = self._subscribe()
+        sub = self._subscribe(self._queue_frames)
+        yield from self._serve(sub, request.max_batch, context)
+
+    def subscribe_rpc(self, request_iterator, context: grpc.ServicerContext):
+        """``Subscribe``: frames under the client's credit; a thread reads the credit stream."""
+        sub = self._subscribe(SUBSCRIBE_QUEUE_FRAMES, credit=0)
+        if sub is None:
+            yield from self._serve(sub, 0, context)
+            return
+        first = next(request_iterator, None)
+        if first is None:
+            return
+        sub.grant(first.frames)
+
+        def read_credit() -> None:
+            try:
+                for credit in request_iterator:
+                    sub.grant(credit.frames)
+            except (grpc.RpcError, ValueError):
+                pass  # the call ended; the handler sees the subscription closed
+            finally:
+                sub.close()
+
+        threading.Thread(target=read_credit, name="fsglove-serve-credit", daemon=True).start()
+        yield from self._serve(sub, first.max_batch, context)
+
+    def _serve(self, sub: _Subscription | None, max_batch: int, context: grpc.ServicerContext):
+        """Batches from ``sub`` until the client or the server goes away."""
+        max_batch = min(max_batch or self._max_batch, self._max_batch)
         if sub is None:
             context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, f"server full: {self._max_clients} streaming clients")
         context.add_callback(sub.close)
@@ -507,6 +554,9 @@ def _handlers(server: GloveServer) -> grpc.GenericRpcHandler:
             # Batches are spliced from pre-serialized frames, so the serializer is the identity.
             "StreamFrames": grpc.unary_stream_rpc_method_handler(
                 server.stream_frames, request_deserializer=pb.StreamRequest.FromString, response_serializer=bytes
+            ),
+            "Subscribe": grpc.stream_stream_rpc_method_handler(
+                server.subscribe_rpc, request_deserializer=pb.StreamCredit.FromString, response_serializer=bytes
             ),
             "Info": unary(server.info_rpc, pb.InfoRequest),
             "Health": unary(server.health_rpc, pb.HealthRequest),

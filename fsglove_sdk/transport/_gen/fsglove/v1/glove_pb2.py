@@ -24,17 +24,17 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x66sglove/v1/glove.proto\x12\nfsglove.v1\"8\n\nQuaternion\x12\t\n\x01w\x18\x01 \x01(\x02\x12\t\n\x01x\x18\x02 \x01(\x02\x12\t\n\x01y\x18\x03 \x01(\x02\x12\t\n\x01z\x18\x04 \x01(\x02\"*\n\x07Vector3\x12\t\n\x01x\x18\x01 \x01(\x02\x12\t\n\x01y\x18\x02 \x01(\x02\x12\t\n\x01z\x18\x03 \x01(\x02\"\x8e\x02\n\x08ImuState\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0e\n\x06status\x18\x02 \x01(\r\x12\r\n\x05\x66resh\x18\x03 \x01(\x08\x12\x0e\n\x06\x61ge_ns\x18\x04 \x01(\x03\x12\x16\n\x0e\x64\x65vice_time_ns\x18\x05 \x01(\x03\x12\x14\n\x0chost_time_ns\x18\x06 \x01(\x03\x12\x0b\n\x03seq\x18\x07 \x01(\x04\x12$\n\x04quat\x18\x08 \x01(\x0b\x32\x16.fsglove.v1.Quaternion\x12 \n\x03\x61\x63\x63\x18\t \x01(\x0b\x32\x13.fsglove.v1.Vector3\x12!\n\x04gyro\x18\n \x01(\x0b\x32\x13.fsglove.v1.Vector3\x12 \n\x03mag\x18\x0b \x01(\x0b\x32\x13.fsglove.v1.Vector3\"m\n\nGloveFrame\x12\x0b\n\x03seq\x18\x01 \x01(\x04\x12\x15\n\rframe_time_ns\x18\x02 \x01(\x03\x12\x17\n\x0f\x63lock_offset_ns\x18\x03 \x01(\x03\x12\"\n\x04imus\x18\x04 \x03(\x0b\x32\x14.fsglove.v1.ImuState\"\"\n\rStreamRequest\x12\x11\n\tmax_batch\x18\x01 \x01(\r\"\xa8\x01\n\nFrameBatch\x12&\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x16.fsglove.v1.GloveFrame\x12\x12\n\nsession_id\x18\x02 \x01(\x04\x12\x16\n\x0e\x64ropped_frames\x18\x03 \x01(\x04\x12\x14\n\x0csend_time_ns\x18\x04 \x01(\x03\x12\x10\n\x08glove_id\x18\x05 \x01(\t\x12\x1e\n\x04hand\x18\x06 \x01(\x0e\x32\x10.fsglove.v1.Hand\"\r\n\x0bInfoRequest\"2\n\x07ImuPort\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\x0c\n\x04\x62\x61ud\x18\x03 \x01(\r\"\xfa\x01\n\x0cInfoResponse\x12\x10\n\x08glove_id\x18\x01 \x01(\t\x12\x1e\n\x04hand\x18\x02 \x01(\x0e\x32\x10.fsglove.v1.Hand\x12\x0f\n\x07rate_hz\x18\x03 \x01(\r\x12\x0c\n\x04mode\x18\x04 \x01(\t\x12$\n\x07imu_map\x18\x05 \x03(\x0b\x32\x13.fsglove.v1.ImuPort\x12\x13\n\x0bsetup_state\x18\x06 \x01(\t\x12\x12\n\nsession_id\x18\x07 \x01(\x04\x12\x11\n\tstreaming\x18\x08 \x01(\x08\x12\x16\n\x0eserver_version\x18\t \x01(\t\x12\x0e\n\x06source\x18\n \x01(\t\x12\x0f\n\x07\x63lients\x18\x0b \x01(\r\"\x0f\n\rHealthRequest\"\xd1\x01\n\tImuHealth\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\x0e\n\x06\x66rames\x18\x04 \x01(\x04\x12\x12\n\ncrc_errors\x18\x05 \x01(\x04\x12\x15\n\rbytes_skipped\x18\x06 \x01(\x04\x12\x0c\n\x04gaps\x18\x07 \x01(\x04\x12\x14\n\x0clast_seen_ns\x18\x08 \x01(\x03\x12\x11\n\tconnected\x18\t \x01(\x08\x12\x12\n\nreconnects\x18\n \x01(\x04\x12\x12\n\nlast_error\x18\x0b \x01(\t\"g\n\x0eHealthResponse\x12#\n\x04imus\x18\x01 \x03(\x0b\x32\x15.fsglove.v1.ImuHealth\x12\x16\n\x0eserver_time_ns\x18\x02 \x01(\x03\x12\x18\n\x10\x66rames_published\x18\x03 \x01(\x04\"\x0e\n\x0cStartRequest\"\r\n\x0bStopRequest\"#\n\x0eStreamingState\x12\x11\n\tstreaming\x18\x01 \x01(\x08\"L\n\x0fImuSetupRequest\x12\x0c\n\x04imus\x18\x01 \x03(\r\x12\x0f\n\x07rate_hz\x18\x02 \x01(\r\x12\x0c\n\x04\x62\x61ud\x18\x03 \x01(\r\x12\x0c\n\x04mode\x18\x04 \x01(\t\".\n\nAtExchange\x12\x0f\n\x07\x63ommand\x18\x01 \x01(\t\x12\x0f\n\x07replies\x18\x02 \x03(\t\"\x81\x01\n\x0eImuSetupResult\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\n\n\x02ok\x18\x03 \x01(\x08\x12\x0f\n\x07message\x18\x04 \x01(\t\x12)\n\texchanges\x18\x05 \x03(\x0b\x32\x16.fsglove.v1.AtExchange\x12\x0c\n\x04\x62\x61ud\x18\x06 \x01(\r\"q\n\x10ImuSetupResponse\x12+\n\x07results\x18\x01 \x03(\x0b\x32\x1a.fsglove.v1.ImuSetupResult\x12\x0f\n\x07rate_hz\x18\x02 \x01(\r\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tpaused_ns\x18\x04 \x01(\x03\"&\n\x0c\x43lockRequest\x12\x16\n\x0e\x63lient_send_ns\x18\x01 \x01(\x03\"^\n\rClockResponse\x12\x16\n\x0e\x63lient_send_ns\x18\x01 \x01(\x03\x12\x19\n\x11server_receive_ns\x18\x02 \x01(\x03\x12\x1a\n\x12server_transmit_ns\x18\x03 \x01(\x03*;\n\x04Hand\x12\x14\n\x10HAND_UNSPECIFIED\x10\x00\x12\x0e\n\nHAND_RIGHT\x10\x01\x12\r\n\tHAND_LEFT\x10\x02*l\n\x0cImuStatusBit\x12\x11\n\rIMU_STATUS_OK\x10\x00\x12\x14\n\x10IMU_STATUS_STALE\x10\x01\x12\x16\n\x12IMU_STATUS_MISSING\x10\x02\x12\x1b\n\x17IMU_STATUS_INTERPOLATED\x10\x04\x32\xd0\x03\n\x0cGloveService\x12\x43\n\x0cStreamFrames\x12\x19.fsglove.v1.StreamRequest\x1a\x16.fsglove.v1.FrameBatch0\x01\x12\x39\n\x04Info\x12\x17.fsglove.v1.InfoRequest\x1a\x18.fsglove.v1.InfoResponse\x12?\n\x06Health\x12\x19.fsglove.v1.HealthRequest\x1a\x1a.fsglove.v1.HealthResponse\x12=\n\x05Start\x12\x18.fsglove.v1.StartRequest\x1a\x1a.fsglove.v1.StreamingState\x12;\n\x04Stop\x12\x17.fsglove.v1.StopRequest\x1a\x1a.fsglove.v1.StreamingState\x12\x45\n\x08ImuSetup\x12\x1b.fsglove.v1.ImuSetupRequest\x1a\x1c.fsglove.v1.ImuSetupResponse\x12<\n\x05\x43lock\x12\x18.fsglove.v1.ClockRequest\x1a\x19.fsglove.v1.ClockResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x66sglove/v1/glove.proto\x12\nfsglove.v1\"8\n\nQuaternion\x12\t\n\x01w\x18\x01 \x01(\x02\x12\t\n\x01x\x18\x02 \x01(\x02\x12\t\n\x01y\x18\x03 \x01(\x02\x12\t\n\x01z\x18\x04 \x01(\x02\"*\n\x07Vector3\x12\t\n\x01x\x18\x01 \x01(\x02\x12\t\n\x01y\x18\x02 \x01(\x02\x12\t\n\x01z\x18\x03 \x01(\x02\"\x8e\x02\n\x08ImuState\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0e\n\x06status\x18\x02 \x01(\r\x12\r\n\x05\x66resh\x18\x03 \x01(\x08\x12\x0e\n\x06\x61ge_ns\x18\x04 \x01(\x03\x12\x16\n\x0e\x64\x65vice_time_ns\x18\x05 \x01(\x03\x12\x14\n\x0chost_time_ns\x18\x06 \x01(\x03\x12\x0b\n\x03seq\x18\x07 \x01(\x04\x12$\n\x04quat\x18\x08 \x01(\x0b\x32\x16.fsglove.v1.Quaternion\x12 \n\x03\x61\x63\x63\x18\t \x01(\x0b\x32\x13.fsglove.v1.Vector3\x12!\n\x04gyro\x18\n \x01(\x0b\x32\x13.fsglove.v1.Vector3\x12 \n\x03mag\x18\x0b \x01(\x0b\x32\x13.fsglove.v1.Vector3\"m\n\nGloveFrame\x12\x0b\n\x03seq\x18\x01 \x01(\x04\x12\x15\n\rframe_time_ns\x18\x02 \x01(\x03\x12\x17\n\x0f\x63lock_offset_ns\x18\x03 \x01(\x03\x12\"\n\x04imus\x18\x04 \x03(\x0b\x32\x14.fsglove.v1.ImuState\"\"\n\rStreamRequest\x12\x11\n\tmax_batch\x18\x01 \x01(\r\"1\n\x0cStreamCredit\x12\x0e\n\x06\x66rames\x18\x01 \x01(\r\x12\x11\n\tmax_batch\x18\x02 \x01(\r\"\xa8\x01\n\nFrameBatch\x12&\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x16.fsglove.v1.GloveFrame\x12\x12\n\nsession_id\x18\x02 \x01(\x04\x12\x16\n\x0e\x64ropped_frames\x18\x03 \x01(\x04\x12\x14\n\x0csend_time_ns\x18\x04 \x01(\x03\x12\x10\n\x08glove_id\x18\x05 \x01(\t\x12\x1e\n\x04hand\x18\x06 \x01(\x0e\x32\x10.fsglove.v1.Hand\"\r\n\x0bInfoRequest\"2\n\x07ImuPort\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\x0c\n\x04\x62\x61ud\x18\x03 \x01(\r\"\xfa\x01\n\x0cInfoResponse\x12\x10\n\x08glove_id\x18\x01 \x01(\t\x12\x1e\n\x04hand\x18\x02 \x01(\x0e\x32\x10.fsglove.v1.Hand\x12\x0f\n\x07rate_hz\x18\x03 \x01(\r\x12\x0c\n\x04mode\x18\x04 \x01(\t\x12$\n\x07imu_map\x18\x05 \x03(\x0b\x32\x13.fsglove.v1.ImuPort\x12\x13\n\x0bsetup_state\x18\x06 \x01(\t\x12\x12\n\nsession_id\x18\x07 \x01(\x04\x12\x11\n\tstreaming\x18\x08 \x01(\x08\x12\x16\n\x0eserver_version\x18\t \x01(\t\x12\x0e\n\x06source\x18\n \x01(\t\x12\x0f\n\x07\x63lients\x18\x0b \x01(\r\"\x0f\n\rHealthRequest\"\xd1\x01\n\tImuHealth\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\x0f\n\x07rate_hz\x18\x03 \x01(\x01\x12\x0e\n\x06\x66rames\x18\x04 \x01(\x04\x12\x12\n\ncrc_errors\x18\x05 \x01(\x04\x12\x15\n\rbytes_skipped\x18\x06 \x01(\x04\x12\x0c\n\x04gaps\x18\x07 \x01(\x04\x12\x14\n\x0clast_seen_ns\x18\x08 \x01(\x03\x12\x11\n\tconnected\x18\t \x01(\x08\x12\x12\n\nreconnects\x18\n \x01(\x04\x12\x12\n\nlast_error\x18\x0b \x01(\t\"g\n\x0eHealthResponse\x12#\n\x04imus\x18\x01 \x03(\x0b\x32\x15.fsglove.v1.ImuHealth\x12\x16\n\x0eserver_time_ns\x18\x02 \x01(\x03\x12\x18\n\x10\x66rames_published\x18\x03 \x01(\x04\"\x0e\n\x0cStartRequest\"\r\n\x0bStopRequest\"#\n\x0eStreamingState\x12\x11\n\tstreaming\x18\x01 \x01(\x08\"L\n\x0fImuSetupRequest\x12\x0c\n\x04imus\x18\x01 \x03(\r\x12\x0f\n\x07rate_hz\x18\x02 \x01(\r\x12\x0c\n\x04\x62\x61ud\x18\x03 \x01(\r\x12\x0c\n\x04mode\x18\x04 \x01(\t\".\n\nAtExchange\x12\x0f\n\x07\x63ommand\x18\x01 \x01(\t\x12\x0f\n\x07replies\x18\x02 \x03(\t\"\x81\x01\n\x0eImuSetupResult\x12\x0b\n\x03imu\x18\x01 \x01(\r\x12\x0c\n\x04port\x18\x02 \x01(\t\x12\n\n\x02ok\x18\x03 \x01(\x08\x12\x0f\n\x07message\x18\x04 \x01(\t\x12)\n\texchanges\x18\x05 \x03(\x0b\x32\x16.fsglove.v1.AtExchange\x12\x0c\n\x04\x62\x61ud\x18\x06 \x01(\r\"q\n\x10ImuSetupResponse\x12+\n\x07results\x18\x01 \x03(\x0b\x32\x1a.fsglove.v1.ImuSetupResult\x12\x0f\n\x07rate_hz\x18\x02 \x01(\r\x12\x0c\n\x04mode\x18\x03 \x01(\t\x12\x11\n\tpaused_ns\x18\x04 \x01(\x03\"&\n\x0c\x43lockRequest\x12\x16\n\x0e\x63lient_send_ns\x18\x01 \x01(\x03\"^\n\rClockResponse\x12\x16\n\x0e\x63lient_send_ns\x18\x01 \x01(\x03\x12\x19\n\x11server_receive_ns\x18\x02 \x01(\x03\x12\x1a\n\x12server_transmit_ns\x18\x03 \x01(\x03*;\n\x04Hand\x12\x14\n\x10HAND_UNSPECIFIED\x10\x00\x12\x0e\n\nHAND_RIGHT\x10\x01\x12\r\n\tHAND_LEFT\x10\x02*l\n\x0cImuStatusBit\x12\x11\n\rIMU_STATUS_OK\x10\x00\x12\x14\n\x10IMU_STATUS_STALE\x10\x01\x12\x16\n\x12IMU_STATUS_MISSING\x10\x02\x12\x1b\n\x17IMU_STATUS_INTERPOLATED\x10\x04\x32\x93\x04\n\x0cGloveService\x12\x43\n\x0cStreamFrames\x12\x19.fsglove.v1.StreamRequest\x1a\x16.fsglove.v1.FrameBatch0\x01\x12\x41\n\tSubscribe\x12\x18.fsglove.v1.StreamCredit\x1a\x16.fsglove.v1.FrameBatch(\x01\x30\x01\x12\x39\n\x04Info\x12\x17.fsglove.v1.InfoRequest\x1a\x18.fsglove.v1.InfoResponse\x12?\n\x06Health\x12\x19.fsglove.v1.HealthRequest\x1a\x1a.fsglove.v1.HealthResponse\x12=\n\x05Start\x12\x18.fsglove.v1.StartRequest\x1a\x1a.fsglove.v1.StreamingState\x12;\n\x04Stop\x12\x17.fsglove.v1.StopRequest\x1a\x1a.fsglove.v1.StreamingState\x12\x45\n\x08ImuSetup\x12\x1b.fsglove.v1.ImuSetupRequest\x1a\x1c.fsglove.v1.ImuSetupResponse\x12<\n\x05\x43lock\x12\x18.fsglove.v1.ClockRequest\x1a\x19.fsglove.v1.ClockResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'fsglove.v1.glove_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_HAND']._serialized_start=1962
-  _globals['_HAND']._serialized_end=2021
-  _globals['_IMUSTATUSBIT']._serialized_start=2023
-  _globals['_IMUSTATUSBIT']._serialized_end=2131
+  _globals['_HAND']._serialized_start=2013
+  _globals['_HAND']._serialized_end=2072
+  _globals['_IMUSTATUSBIT']._serialized_start=2074
+  _globals['_IMUSTATUSBIT']._serialized_end=2182
   _globals['_QUATERNION']._serialized_start=38
   _globals['_QUATERNION']._serialized_end=94
   _globals['_VECTOR3']._serialized_start=96
@@ -45,38 +45,40 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_GLOVEFRAME']._serialized_end=522
   _globals['_STREAMREQUEST']._serialized_start=524
   _globals['_STREAMREQUEST']._serialized_end=558
-  _globals['_FRAMEBATCH']._serialized_start=561
-  _globals['_FRAMEBATCH']._serialized_end=729
-  _globals['_INFOREQUEST']._serialized_start=731
-  _globals['_INFOREQUEST']._serialized_end=744
-  _globals['_IMUPORT']._serialized_start=746
-  _globals['_IMUPORT']._serialized_end=796
-  _globals['_INFORESPONSE']._serialized_start=799
-  _globals['_INFORESPONSE']._serialized_end=1049
-  _globals['_HEALTHREQUEST']._serialized_start=1051
-  _globals['_HEALTHREQUEST']._serialized_end=1066
-  _globals['_IMUHEALTH']._serialized_start=1069
-  _globals['_IMUHEALTH']._serialized_end=1278
-  _globals['_HEALTHRESPONSE']._serialized_start=1280
-  _globals['_HEALTHRESPONSE']._serialized_end=1383
-  _globals['_STARTREQUEST']._serialized_start=1385
-  _globals['_STARTREQUEST']._serialized_end=1399
-  _globals['_STOPREQUEST']._serialized_start=1401
-  _globals['_STOPREQUEST']._serialized_end=1414
-  _globals['_STREAMINGSTATE']._serialized_start=1416
-  _globals['_STREAMINGSTATE']._serialized_end=1451
-  _globals['_IMUSETUPREQUEST']._serialized_start=1453
-  _globals['_IMUSETUPREQUEST']._serialized_end=1529
-  _globals['_ATEXCHANGE']._serialized_start=1531
-  _globals['_ATEXCHANGE']._serialized_end=1577
-  _globals['_IMUSETUPRESULT']._serialized_start=1580
-  _globals['_IMUSETUPRESULT']._serialized_end=1709
-  _globals['_IMUSETUPRESPONSE']._serialized_start=1711
-  _globals['_IMUSETUPRESPONSE']._serialized_end=1824
-  _globals['_CLOCKREQUEST']._serialized_start=1826
-  _globals['_CLOCKREQUEST']._serialized_end=1864
-  _globals['_CLOCKRESPONSE']._serialized_start=1866
-  _globals['_CLOCKRESPONSE']._serialized_end=1960
-  _globals['_GLOVESERVICE']._serialized_start=2134
-  _globals['_GLOVESERVICE']._serialized_end=2598
+  _globals['_STREAMCREDIT']._serialized_start=560
+  _globals['_STREAMCREDIT']._serialized_end=609
+  _globals['_FRAMEBATCH']._serialized_start=612
+  _globals['_FRAMEBATCH']._serialized_end=780
+  _globals['_INFOREQUEST']._serialized_start=782
+  _globals['_INFOREQUEST']._serialized_end=795
+  _globals['_IMUPORT']._serialized_start=797
+  _globals['_IMUPORT']._serialized_end=847
+  _globals['_INFORESPONSE']._serialized_start=850
+  _globals['_INFORESPONSE']._serialized_end=1100
+  _globals['_HEALTHREQUEST']._serialized_start=1102
+  _globals['_HEALTHREQUEST']._serialized_end=1117
+  _globals['_IMUHEALTH']._serialized_start=1120
+  _globals['_IMUHEALTH']._serialized_end=1329
+  _globals['_HEALTHRESPONSE']._serialized_start=1331
+  _globals['_HEALTHRESPONSE']._serialized_end=1434
+  _globals['_STARTREQUEST']._serialized_start=1436
+  _globals['_STARTREQUEST']._serialized_end=1450
+  _globals['_STOPREQUEST']._serialized_start=1452
+  _globals['_STOPREQUEST']._serialized_end=1465
+  _globals['_STREAMINGSTATE']._serialized_start=1467
+  _globals['_STREAMINGSTATE']._serialized_end=1502
+  _globals['_IMUSETUPREQUEST']._serialized_start=1504
+  _globals['_IMUSETUPREQUEST']._serialized_end=1580
+  _globals['_ATEXCHANGE']._serialized_start=1582
+  _globals['_ATEXCHANGE']._serialized_end=1628
+  _globals['_IMUSETUPRESULT']._serialized_start=1631
+  _globals['_IMUSETUPRESULT']._serialized_end=1760
+  _globals['_IMUSETUPRESPONSE']._serialized_start=1762
+  _globals['_IMUSETUPRESPONSE']._serialized_end=1875
+  _globals['_CLOCKREQUEST']._serialized_start=1877
+  _globals['_CLOCKREQUEST']._serialized_end=1915
+  _globals['_CLOCKRESPONSE']._serialized_start=1917
+  _globals['_CLOCKRESPONSE']._serialized_end=2011
+  _globals['_GLOVESERVICE']._serialized_start=2185
+  _globals['_GLOVESERVICE']._serialized_end=2716
 # @@protoc_insertion_point(module_scope)

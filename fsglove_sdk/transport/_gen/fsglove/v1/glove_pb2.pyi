@@ -93,6 +93,14 @@ class StreamRequest(_message.Message):
     max_batch: int
     def __init__(self, max_batch: _Optional[int] = ...) -> None: ...
 
+class StreamCredit(_message.Message):
+    __slots__ = ("frames", "max_batch")
+    FRAMES_FIELD_NUMBER: _ClassVar[int]
+    MAX_BATCH_FIELD_NUMBER: _ClassVar[int]
+    frames: int
+    max_batch: int
+    def __init__(self, frames: _Optional[int] = ..., max_batch: _Optional[int] = ...) -> None: ...
+
 class FrameBatch(_message.Message):
     __slots__ = ("frames", "session_id", "dropped_frames", "send_time_ns", "glove_id", "hand")
     FRAMES_FIELD_NUMBER: _ClassVar[int]

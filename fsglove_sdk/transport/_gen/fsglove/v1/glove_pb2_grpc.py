@@ -39,6 +39,11 @@ class GloveServiceStub:
                 request_serializer=fsglove_dot_v1_dot_glove__pb2.StreamRequest.SerializeToString,
                 response_deserializer=fsglove_dot_v1_dot_glove__pb2.FrameBatch.FromString,
                 _registered_method=True)
+        self.Subscribe = channel.stream_stream(
+                '/fsglove.v1.GloveService/Subscribe',
+                request_serializer=fsglove_dot_v1_dot_glove__pb2.StreamCredit.SerializeToString,
+                response_deserializer=fsglove_dot_v1_dot_glove__pb2.FrameBatch.FromString,
+                _registered_method=True)
         self.Info = channel.unary_unary(
                 '/fsglove.v1.GloveService/Info',
                 request_serializer=fsglove_dot_v1_dot_glove__pb2.InfoRequest.SerializeToString,
@@ -75,7 +80,15 @@ class GloveServiceServicer:
     """Missing associated documentation comment in .proto file."""
 
     def StreamFrames(self, request, context):
-        """Missing associated documentation comment in .proto file."""
+        """Every frame, buffered by the transport (older clients); prefer Subscribe.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def Subscribe(self, request_iterator, context):
+        """Frames under credit-based flow control (see StreamCredit).
+        """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
@@ -122,6 +135,11 @@ def add_GloveServiceServicer_to_server(servicer, server):
             'StreamFrames': grpc.unary_stream_rpc_method_handler(
                     servicer.StreamFrames,
                     request_deserializer=fsglove_dot_v1_dot_glove__pb2.StreamRequest.FromString,
+                    response_serializer=fsglove_dot_v1_dot_glove__pb2.FrameBatch.SerializeToString,
+            ),
+            'Subscribe': grpc.stream_stream_rpc_method_handler(
+                    servicer.Subscribe,
+                    request_deserializer=fsglove_dot_v1_dot_glove__pb2.StreamCredit.FromString,
                     response_serializer=fsglove_dot_v1_dot_glove__pb2.FrameBatch.SerializeToString,
             ),
             'Info': grpc.unary_unary_rpc_method_handler(
@@ -181,6 +199,33 @@ class GloveService:
             target,
             '/fsglove.v1.GloveService/StreamFrames',
             fsglove_dot_v1_dot_glove__pb2.StreamRequest.SerializeToString,
+            fsglove_dot_v1_dot_glove__pb2.FrameBatch.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Subscribe(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/fsglove.v1.GloveService/Subscribe',
+            fsglove_dot_v1_dot_glove__pb2.StreamCredit.SerializeToString,
             fsglove_dot_v1_dot_glove__pb2.FrameBatch.FromString,
             options,
             channel_credentials,
