@@ -31,6 +31,8 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.record_cmd",
     "fsglove_sdk.cli.export_cmd",
     "fsglove_sdk.cli.retarget_cmd",
+    "fsglove_sdk.cli.teleop_cmd",
+    "fsglove_sdk.cli.sim_leap_cmd",
     "fsglove_sdk.cli.trackers_cmd",
     "fsglove_sdk.cli.demo_cmd",
     "fsglove_sdk.cli.view_cmd",

@@ -1,0 +1,120 @@
+"""Glove frame arrival → goal-position packet written, against the simulated LEAP bus.
+
+The simulated bus runs in its own process (``fsglove sim-leap``), as a LEAP hand on a U2D2
+would be another device. Glove frames of a simulated user (60 s at 100 Hz by default) are
+handed to ``fsglove teleop``'s own loop at their 100 Hz times: HandTracker → mink retargeter →
+the ``leap`` output's safety layer → one Sync Write on the pty, with the telemetry Sync Read
+at 50 Hz on the same bus. Latency runs from the moment a frame is handed over to the moment
+the goal packet's write returns. The per-stage columns come from the same frames, so a busy
+machine shows up in every column at once.
+
+Run: ``python benchmarks/bench_teleop.py [--duration 60] [--json out.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from fsglove_sdk.cli.teleop_cmd import TeleopStats, teleop_loop
+from fsglove_sdk.hand import load_hand_model
+from fsglove_sdk.hand_stream import HandTracker
+from fsglove_sdk.plugin_api import GROUP_RETARGETERS, GROUP_ROBOT_OUTPUTS
+from fsglove_sdk.registry import load
+
+
+class _Timed:
+    """Wraps ``obj.method`` and keeps each call's duration, ns; every other attribute is ``obj``'s."""
+
+    def __init__(self, obj, method: str) -> None:
+        self._obj = obj
+        self._call = getattr(obj, method)
+        self.ns: list[int] = []
+        setattr(self, method, self._timed)
+
+    def __getattr__(self, name: str):
+        return getattr(self._obj, name)
+
+    def _timed(self, *args):
+        t = time.perf_counter_ns()
+        out = self._call(*args)
+        self.ns.append(time.perf_counter_ns() - t)
+        return out
+
+
+def _paced(frames, rate_hz: float, arrivals: dict[int, int]):
+    period = 1e9 / rate_hz
+    start = time.perf_counter_ns()
+    for k, frame in enumerate(frames):
+        due = start + k * period
+        while (now := time.perf_counter_ns()) < due:
+            time.sleep(min(0.002, (due - now) / 1e9))
+        arrivals[id(frame)] = time.perf_counter_ns()
+        yield frame
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds of glove frames (default 60)")
+    parser.add_argument("--rate", type=float, default=100.0, help="glove frame rate, Hz (default 100)")
+    parser.add_argument("--json", help="write the results to this JSON file")
+    args = parser.parse_args(argv)
+
+    from fsglove_exporters.simdata import simulate_glove_frames
+
+    rec = simulate_glove_frames("right", duration_s=args.duration, rate_hz=int(args.rate), seed=1)
+    model = load_hand_model("right")
+    tracker = _Timed(HandTracker(rec.profile, model), "process")
+    retargeter = _Timed(load(GROUP_RETARGETERS, "mink")("leap_right", model), "retarget")
+    sim = subprocess.Popen([sys.executable, "-m", "fsglove_sdk.cli.main", "sim-leap", "--duration", str(args.duration + 60)],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    try:
+        port = sim.stdout.readline().strip()
+        output = load(GROUP_ROBOT_OUTPUTS, "leap").open("leap_right", port, {"telemetry_hz": 50})
+        command = _Timed(output, "command")
+        arrivals: dict[int, int] = {}
+        stats = TeleopStats()
+        with output:
+            output.start()
+            teleop_loop(_paced(rec.frames, args.rate, arrivals), tracker, retargeter, command, stats,
+                        arrival_ns=lambda f: arrivals[id(f)])  # fmt: skip
+            bus = output.stats()
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10)
+
+    def pct(ns: list[int]) -> tuple[float, float, float]:
+        a = np.asarray(ns) / 1e6
+        return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
+
+    rows = {"tracker (HandTracker.process)": pct(tracker.ns), "retarget (mink)": pct(retargeter.ns),
+            "safety + sync write + 50 Hz read": pct(command.ns), "frame arrival → goal written": pct(stats.latency_ns)}  # fmt: skip
+    print(f"bench_teleop: {stats.frames} frames at {args.rate:g} Hz over {args.duration:g} s, simulated LEAP bus in its own process, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
+    print(f"{'stage':36s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
+    for name, (p50, p99, mx) in rows.items():
+        print(f"{name:36s} {p50:8.3f} {p99:8.3f} {mx:8.3f}")
+    print(f"bus: {bus['goal_writes']} goal writes, {bus['reads_ok']} telemetry reads, {bus['status_corrupt']} corrupt / "
+          f"{bus['status_missing']} missing status packets")  # fmt: skip
+    total = rows["frame arrival → goal written"]
+    result = {
+        "frames": stats.frames, "rate_hz": args.rate, "duration_s": args.duration,
+        "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
+        "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
+        "command_p50_ms": rows["safety + sync write + 50 Hz read"][0], "command_p99_ms": rows["safety + sync write + 50 Hz read"][1],
+        "load_average": os.getloadavg()[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,
+    }  # fmt: skip
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""``fsglove teleop``: glove → calibrated hand → retargeter → robot hand hardware, live.
+
+``fsglove teleop --source sim --profile me.json --robot leap_right --port /dev/ttyUSB0 [--record take.mcap] [--dry-run]``
+
+The robot output comes from the ``fsglove.robot_outputs`` plugin group (the ``leap`` output of
+``fsglove-leap-hardware`` for LEAP hands) and owns all safety: joint limits, slew limit,
+startup ramp, current limit and the watchdog that holds the pose when frames stop for 100 ms
+and switches torque off after 1 s. Ctrl-C, SIGTERM and any error leave through the output's
+``close``, which switches torque off. One loop in the main thread: each glove frame is
+calibrated, retargeted and written to the bus before the next is read, so the newest frame
+is always the one sent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("teleop", help="teleoperate a robot hand (LEAP) from the glove, with safety limits",
+                              description="Drive a robot hand live from a glove source through the calibrated stream "
+                              "and the retargeter. Needs a robot-output plugin (fsglove-leap-hardware for LEAP) and "
+                              "the retarget plugin.")  # fmt: skip
+    p.add_argument("--source", required=True, help="glove source, e.g. sim, serial:glove.toml, grpc://pi:50051")
+    p.add_argument("--profile", required=True, help="calibration profile JSON")
+    p.add_argument("--robot", default="leap_right", help="robot hand (default leap_right)")
+    p.add_argument("--port", required=True, help="serial port of the robot's bus (e.g. /dev/ttyUSB0, or fsglove sim-leap's pty)")
+    p.add_argument("--output", help="robot-output plugin name (default: the one that drives --robot)")
+    p.add_argument("--retargeter", default="mink", help="retargeter plugin name (default mink)")
+    p.add_argument("--record", help="also write the glove and hand frames to this .mcap file")
+    p.add_argument("--dry-run", action="store_true", help="run everything but switch torque on")
+    p.add_argument("--current-limit", type=int, help="servo current limit, mA (LEAP default 350; full motors ~550)")
+    p.add_argument("--max-velocity", type=float, help="slew limit of every joint, rad/s (default 6)")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="robot-output option (repeatable)")
+    p.add_argument("--frames", type=int, default=0, help="stop after this many frames (0: until the source ends or Ctrl-C)")
+    p.set_defaults(func=run)
+
+
+def robot_output_class(robot: str, name: str | None) -> Any:
+    """The robot-output plugin class for ``robot`` (by ``name``, or the first that lists ``robot``)."""
+    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.plugin_api import GROUP_ROBOT_OUTPUTS
+    from fsglove_sdk.registry import PluginError, discover, load
+
+    if name:
+        try:
+            return load(GROUP_ROBOT_OUTPUTS, name)
+        except PluginError as exc:
+            raise CliError(str(exc)) from None
+    infos = discover(GROUP_ROBOT_OUTPUTS)
+    for info in infos:
+        if info.ok and robot in info.obj.robots:
+            return info.obj
+    known = ", ".join(f"{i.name} ({', '.join(i.obj.robots)})" for i in infos if i.ok) or "none installed"
+    broken = "; ".join(f"{i.name}: {i.error}" for i in infos if not i.ok)
+    raise CliError(f"no robot output drives {robot!r} (outputs: {known}{'; failed: ' + broken if broken else ''}); "
+                   "install fsglove-leap-hardware for LEAP hands")  # fmt: skip
+
+
+@dataclass
+class TeleopStats:
+    """Per-frame latency (glove frame in hand → goal packet written, ns) and counts."""
+
+    frames: int = 0
+    latency_ns: list[int] = field(default_factory=list)
+
+    def percentiles_ms(self) -> tuple[float, float]:
+        """``(p50, p99)`` latency, ms (NaN before the first frame)."""
+        if not self.latency_ns:
+            return float("nan"), float("nan")
+        p50, p99 = np.percentile(np.asarray(self.latency_ns) / 1e6, [50, 99])
+        return float(p50), float(p99)
+
+
+def teleop_loop(frames: Iterable[Any], tracker: Any, retargeter: Any, output: Any, stats: TeleopStats,
+                arrival_ns: Callable[[Any], int] | None = None, on_frame: Callable[[Any, Any], object] | None = None,
+                max_frames: int = 0) -> TeleopStats:  # fmt: skip
+    """Glove frames → ``tracker.process`` → ``retargeter.retarget`` → ``output.command``, one frame at a time.
+
+    ``arrival_ns(frame)`` is when the frame was in hand (``time.perf_counter_ns`` clock; default:
+    when the iterator yielded it); latency ends at ``output.last_goal_write_ns`` when the output
+    has one. ``on_frame(glove_frame, hand_frame)`` runs after the command (recording, display).
+    """
+    for frame in frames:
+        t0 = arrival_ns(frame) if arrival_ns is not None else time.perf_counter_ns()
+        hand = tracker.process(frame)
+        output.command(retargeter.retarget(hand), frame.frame_time_ns)
+        written = getattr(output, "last_goal_write_ns", 0)
+        if written >= t0:
+            stats.latency_ns.append(written - t0)
+        stats.frames += 1
+        if on_frame is not None:
+            on_frame(frame, hand)
+        if max_frames and stats.frames >= max_frames:
+            break
+    return stats
+
+
+def _options(args: argparse.Namespace, CliError: type) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for item in args.option:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise CliError(f"--option {item!r}: expected KEY=VALUE")
+        options[key] = value
+    if args.current_limit is not None:
+        options["current_limit_ma"] = args.current_limit
+    if args.max_velocity is not None:
+        options["max_velocity"] = args.max_velocity
+    if args.dry_run:
+        options["dry_run"] = True
+    return options
+
+
+def _status_line(stats: TeleopStats, output: Any) -> str:
+    p50, p99 = stats.percentiles_ms()
+    s = output.stats()
+    return (f"{stats.frames} frames, frame→bus p50 {p50:.2f} ms p99 {p99:.2f} ms; watchdog {s.get('watchdog')}, "
+            f"torque {s.get('torque')}; status packets corrupt {s.get('status_corrupt', 0)} missing "
+            f"{s.get('status_missing', 0)}; clamped joints {s.get('clamped_joints', 0)}")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from fsglove_sdk.calibration.profile import ProfileError, load_profile
+    from fsglove_sdk.cli.main import CliError, CommandFailed
+    from fsglove_sdk.hand import load_hand_model
+    from fsglove_sdk.hand_stream import HandTracker
+    from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS
+    from fsglove_sdk.registry import PluginError, load
+    from fsglove_sdk.sources import open_source
+
+    if args.frames < 0:
+        raise CliError(f"--frames must be ≥ 0, got {args.frames}")
+    options = _options(args, CliError)
+    try:
+        profile = load_profile(args.profile)
+    except (ProfileError, OSError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    output_cls = robot_output_class(args.robot, args.output)
+    model = load_hand_model(profile.hand)
+    try:
+        retargeter = load(GROUP_RETARGETERS, args.retargeter)(args.robot, model)
+        exporter_cls = load(GROUP_EXPORTERS, "mcap") if args.record else None
+    except PluginError as exc:
+        raise CliError(str(exc)) from None
+    except ValueError as exc:  # an unknown robot for the retargeter
+        raise CliError(f"--robot {args.robot}: {exc}") from None
+    try:
+        output = output_cls.open(args.robot, args.port, options)
+    except (ValueError, TypeError) as exc:
+        raise CliError(f"--option: {exc}") from None
+    tracker = HandTracker(profile, model)
+    console_err = sys.stderr
+    stats = TeleopStats()
+    previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    exporter = None
+    last_status = [time.monotonic()]
+
+    def on_frame(glove_frame: Any, hand_frame: Any) -> None:
+        if exporter is not None:
+            exporter.write(glove_frame)
+            exporter.write(hand_frame)
+        now = time.monotonic()
+        if now - last_status[0] >= 2.0:
+            last_status[0] = now
+            print(_status_line(stats, output), file=console_err, flush=True)
+
+    try:
+        with output:
+            try:
+                output.start()
+            except (RuntimeError, OSError) as exc:
+                raise CommandFailed(str(exc)) from None
+            mode = " (dry run: torque stays off)" if args.dry_run else ""
+            print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
+            if exporter_cls is not None:
+                try:
+                    exporter = exporter_cls(args.record, {"profiles": [profile], "metadata": {"robot": args.robot, "port": args.port}})
+                except OSError as exc:
+                    raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
+            try:
+                with open_source(args.source) as source:
+                    teleop_loop(source.frames(), tracker, retargeter, output, stats, on_frame=on_frame, max_frames=args.frames)
+            except (PluginError, ValueError, TimeoutError) as exc:
+                raise CommandFailed(f"--source {args.source}: {exc}") from None
+            except RuntimeError as exc:
+                if not output.stats().get("error"):
+                    raise
+                # The robot output's bus failed (port lost, servo gone); close() still tries torque off.
+                raise CommandFailed(f"{exc} (torque off attempted)") from None
+    except KeyboardInterrupt:
+        print("stopping: torque off", file=console_err, flush=True)
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+        if exporter is not None:
+            exporter.close()
+    print(_status_line(stats, output), file=console_err, flush=True)
+    return 0
