@@ -28,6 +28,7 @@ from fsglove_sdk.metrics import fingertip_error, joint_angle_error, pinch_distan
 from fsglove_sdk.rotations import quat_normalize, quat_to_matrix
 from fsglove_sdk.sim.calibration_user import UserSpec, perform_calibration, subject_betas
 from fsglove_sdk.sim.imu_model import SimulatedWearing, draw_wearing, get_profile
+from fsglove_sdk.sim.mismatch import MismatchSpec, SubjectMismatch, apply_anatomy, draw_mismatch, heading_error, shifted_contact_model
 from fsglove_sdk.sim.motion import Motion, MotionSpec, generate_motion, static_pose
 from fsglove_sdk.sim.offline import WearingDynamics, glove_frames_from_motion
 
@@ -61,6 +62,7 @@ class SimulatedSubject:
         free_times_ns: ``(T,)`` frame times, ns.
         pinch_truth: ``(4, 16, 3)`` held-out pinch poses (``PINCH_FINGERS`` order).
         pinch_quats: ``(4, 16, 4)`` mean glove reading of each held-out pinch.
+        mismatch: The subject's departures from the solvers' model (None: the ideal cohort).
     """
 
     seed: int
@@ -73,6 +75,7 @@ class SimulatedSubject:
     free_times_ns: np.ndarray
     pinch_truth: np.ndarray
     pinch_quats: np.ndarray
+    mismatch: SubjectMismatch | None = None
 
 
 def _quats(frames) -> np.ndarray:
@@ -93,21 +96,38 @@ def simulate_subject(
     stretch_deg_per_min: float = 0.0,
     ruler_error_m: float = 2e-3,
     held_out_pinches: bool = True,
+    mismatch: MismatchSpec | None = None,
 ) -> SimulatedSubject:
     """Simulate subject ``seed``: calibration at finger imprecision ``sigma_deg``, then free motion.
 
     The same seed gives the same subject, wearing, free motion and pinches at every
     ``sigma_deg`` (only the finger imprecision of the reference holds scales).
-    ``stretch_deg_per_min`` stretches the glove during the free motion.
+    ``stretch_deg_per_min`` stretches the glove during the free motion. ``mismatch``: the
+    subject departs from the solvers' model (``fsglove_sdk.sim.mismatch``; its ruler error
+    replaces ``ruler_error_m``); None gives the ideal cohort, unchanged draw for draw.
     """
     hand = model.hand
     frames = model_joint_frames(model)
     profile = get_profile("hi229")
     betas = subject_betas(seed, model.num_betas)
     rng = np.random.default_rng([seed, 1])
-    performance = perform_calibration(model, betas, rng, UserSpec(finger_sigma_deg=sigma_deg))
+    drawn = None if mismatch is None else draw_mismatch(mismatch, seed)
+    user = UserSpec(finger_sigma_deg=sigma_deg)
+    contact_model = model
+    if drawn is not None:
+        user = replace(user, posture_shared_fraction=mismatch.posture_shared_fraction, air_flexion_deg=mismatch.air_flexion_deg, posture_seed=seed)
+        contact_model = shifted_contact_model(model, betas, drawn)
+        ruler_error_m = mismatch.ruler_error_mm * 1e-3
+    performance = perform_calibration(contact_model, betas, rng, user)
     wearing = draw_wearing(profile, rng, hand)
-    calib_frames, _ = glove_frames_from_motion(performance.motion, wearing, profile, rng, WearingDynamics(seed=seed))
+    calib_motion = performance.motion
+    if drawn is not None:
+        calib_motion = apply_anatomy(calib_motion, frames, drawn)
+        if drawn.headings_rad is not None:
+            wearing = replace(wearing, heading_rad=drawn.headings_rad)
+    dynamics = _dynamics(seed, drawn)
+    heading = None if drawn is None else heading_error(drawn)
+    calib_frames, _ = glove_frames_from_motion(calib_motion, wearing, profile, rng, dynamics, heading_error=heading)
     session = CalibrationSession()
     for frame in calib_frames:
         session.feed(frame)
@@ -117,7 +137,8 @@ def simulate_subject(
     ruler = HandMeasurements(
         truth.length_m + rng.uniform(-ruler_error_m, ruler_error_m), truth.breadth_m + rng.uniform(-ruler_error_m, ruler_error_m)
     )
-    free, free_quats, free_times = _free_motion(model, seed, wearing, free_s, stretch_deg_per_min)
+    session_s = len(calib_motion) / MotionSpec().rate_hz
+    free, free_quats, free_times = _free_motion(model, seed, wearing, free_s, stretch_deg_per_min, drawn, session_s)
     pinch_truth = np.zeros((len(PINCH_FINGERS), 16, 3))
     pinch_quats = np.zeros((len(PINCH_FINGERS), 16, 4))
     if held_out_pinches:
@@ -125,27 +146,42 @@ def simulate_subject(
 
         rng_pinch = np.random.default_rng([seed, 3])
         for i, finger in enumerate(PINCH_FINGERS):
-            pinch_truth[i] = pinch_pose(model, betas, finger, rng_pinch)
+            # The true pinch pose is where the subject's pads touch: the subject's own anatomy is in it already.
+            pinch_truth[i] = pinch_pose(contact_model, betas, finger, rng_pinch)
             held = static_pose(pose_to_anatomical(pinch_truth[i], frames, hand), PINCH_HOLD_S, 100.0, hand, frames)
-            glove, _ = glove_frames_from_motion(held, wearing, profile, rng_pinch, WearingDynamics(seed=seed))
+            t0 = session_s + free_s + i * PINCH_HOLD_S
+            glove, _ = glove_frames_from_motion(held, wearing, profile, rng_pinch, dynamics, heading_error=heading, session_t0_s=t0)
             # The first samples carry the step into the pose; the rest are a still hold.
             pinch_quats[i] = _mean_quat(_quats(glove)[len(glove) // 2 :])
     return SimulatedSubject(
-        seed, betas, wearing, session.capture, ruler, free, free_quats, free_times, pinch_truth, pinch_quats
+        seed, betas, wearing, session.capture, ruler, free, free_quats, free_times, pinch_truth, pinch_quats, drawn
     )
 
 
-def _free_motion(model: HandModelData, seed: int, wearing: SimulatedWearing, free_s: float, stretch_deg_per_min: float):
+def _dynamics(seed: int, drawn: SubjectMismatch | None, stretch_deg_per_min: float = 0.0) -> WearingDynamics:
+    soft = WearingDynamics().soft_tissue_deg if drawn is None else drawn.spec.soft_tissue_deg
+    return WearingDynamics(soft_tissue_deg=soft, stretch_deg_per_min=stretch_deg_per_min, seed=seed)
+
+
+def _free_motion(model: HandModelData, seed: int, wearing: SimulatedWearing, free_s: float, stretch_deg_per_min: float,
+                 drawn: SubjectMismatch | None = None, session_t0_s: float = 0.0):  # fmt: skip
     rng = np.random.default_rng([seed, 2])
-    free = generate_motion(MotionSpec(duration_s=free_s), rng, model.hand, frames=model_joint_frames(model))
-    dynamics = WearingDynamics(stretch_deg_per_min=stretch_deg_per_min, seed=seed)
-    frames, _ = glove_frames_from_motion(free, wearing, "hi229", rng, dynamics)
+    model_frames = model_joint_frames(model)
+    free = generate_motion(MotionSpec(duration_s=free_s), rng, model.hand, frames=model_frames)
+    heading = None
+    if drawn is not None:
+        free = apply_anatomy(free, model_frames, drawn)
+        heading = heading_error(drawn)
+    dynamics = _dynamics(seed, drawn, stretch_deg_per_min)
+    frames, _ = glove_frames_from_motion(free, wearing, "hi229", rng, dynamics, heading_error=heading, session_t0_s=session_t0_s)
     return free, _quats(frames), np.array([f.frame_time_ns for f in frames])
 
 
 def with_stretch(subject: SimulatedSubject, model: HandModelData, stretch_deg_per_min: float) -> SimulatedSubject:
     """The same subject, calibration and free motion, with the glove stretching during the free motion."""
     free_s = len(subject.free) / MotionSpec().rate_hz
+    if subject.mismatch is not None:
+        raise ValueError("with_stretch: only for ideal-cohort subjects")
     free, quats, times = _free_motion(model, subject.seed, subject.wearing, free_s, stretch_deg_per_min)
     return replace(subject, free=free, free_quats=quats, free_times_ns=times)
 

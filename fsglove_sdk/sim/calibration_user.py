@@ -33,6 +33,12 @@ class UserSpec:
         hold_s: Length of each reference hold, s.
         pinch_hold_s: Length of each pinch hold, s.
         move_rate_deg_s: Peak joint rate of the transitions.
+        posture_shared_fraction: Fraction of the finger imprecision's variance the three holds share
+            (the user's own habitual posture); 0: independent per hold.
+        air_flexion_deg: Mean extra bend of the finger joints in the two holds in the air (relaxed,
+            unsupported fingers), per joint exponential around this mean, deg.
+        posture_seed: Seed of the shared posture and the air flexion (their own stream, so the
+            other draws do not change when they are switched on).
     """
 
     finger_sigma_deg: float = 2.0
@@ -42,6 +48,9 @@ class UserSpec:
     hold_s: float = 1.6
     pinch_hold_s: float = 1.2
     move_rate_deg_s: float = 150.0
+    posture_shared_fraction: float = 0.0
+    air_flexion_deg: float = 0.0
+    posture_seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -74,9 +83,16 @@ def _reference_angles(rng: np.random.Generator, spec: UserSpec) -> list[np.ndarr
         np.array([x_angle, rng.normal(0, axis), rng.normal(0, axis)]),
         np.array([x_angle, y_angle, rng.normal(0, axis)]),
     ]
+    shared_fraction = float(np.clip(spec.posture_shared_fraction, 0.0, 1.0))
+    shared = np.zeros((NUM_JOINTS, 3))
+    air = np.zeros((NUM_JOINTS, 3))
+    if shared_fraction > 0 or spec.air_flexion_deg > 0:
+        own = np.random.default_rng([spec.posture_seed, 0xB0D])
+        shared = own.normal(0.0, sd * np.sqrt(shared_fraction), (NUM_JOINTS, 3))
+        air[:, 2] = own.exponential(np.deg2rad(spec.air_flexion_deg), NUM_JOINTS) if spec.air_flexion_deg > 0 else 0.0
     out = []
-    for wrist in wrists:
-        angles = rng.normal(0.0, sd, (NUM_JOINTS, 3))
+    for k, wrist in enumerate(wrists):
+        angles = rng.normal(0.0, sd, (NUM_JOINTS, 3)) * np.sqrt(1.0 - shared_fraction) + shared + (air if k else 0.0)
         angles[0] = wrist
         out.append(np.clip(angles, JOINT_LIMITS[..., 0] - sd * 3, JOINT_LIMITS[..., 1] + sd * 3))
     return out

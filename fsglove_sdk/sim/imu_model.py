@@ -25,6 +25,7 @@ which is what makes the device's heading disagree with the others.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import Callable
 
 import numpy as np
 
@@ -247,15 +248,25 @@ class ImuReadings:
 
 
 class ImuSimulator:
-    """Turns link rotations into IMU readings, chunk after chunk (drift and gyro continue across chunks)."""
+    """Turns link rotations into IMU readings, chunk after chunk (drift and gyro continue across chunks).
 
-    def __init__(self, wearing: SimulatedWearing, profile: NoiseProfile, rng: np.random.Generator, rate_hz: float) -> None:
+    ``heading_error``, if given, is ``(t_s (T,), imuworld_R_imu (T, N, 3, 3)) → (T, N)``: extra heading of
+    each IMU world at session time ``t_s`` (``t0_s`` at the first sample), e.g. drift continuous over a
+    whole session or compass deviation (``fsglove_sdk.sim.mismatch``).
+    """
+
+    def __init__(
+        self, wearing: SimulatedWearing, profile: NoiseProfile, rng: np.random.Generator, rate_hz: float,
+        heading_error: "Callable[[np.ndarray, np.ndarray], np.ndarray] | None" = None, t0_s: float = 0.0,
+    ) -> None:  # fmt: skip
         self.wearing = wearing
         self.profile = profile
         self.rng = rng
         self.dt_s = 1.0 / rate_hz
         self._drift = np.zeros(len(wearing.heading_rad))
         self._previous: np.ndarray | None = None
+        self._heading_error = heading_error
+        self._t_s = float(t0_s)
 
     def measure(self, model_R_link: np.ndarray, model_acc: np.ndarray) -> ImuReadings:
         """Readings for ``model_R_link`` ``(T, 16, 3, 3)`` and wrist acceleration ``(T, 3)`` m/s²."""
@@ -264,6 +275,10 @@ class ImuSimulator:
         drift = heading_drift(rng, n, k, self.dt_s, np.deg2rad(p.drift_deg_per_sqrt_min), self._drift)
         self._drift = drift[-1]
         heading = w.heading_rad + drift
+        if self._heading_error is not None:
+            t_s = self._t_s + self.dt_s * np.arange(n)
+            heading = heading + self._heading_error(t_s, true_imu_orientations(model_R_link, w.link_R_imu, heading))
+        self._t_s += self.dt_s * n
         true_R = true_imu_orientations(model_R_link, w.link_R_imu, heading)
         omega = body_angular_velocity(true_R, self.dt_s, self._previous)
         self._previous = true_R[-1]

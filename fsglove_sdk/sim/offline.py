@@ -13,6 +13,7 @@ real wearing on top of the ``SimulatedWearing``:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -60,9 +61,13 @@ def glove_frames_from_motion(
     dynamics: WearingDynamics | None = None,
     glove_id: str = "sim",
     t0_ns: int = 0,
+    heading_error: "Callable[[np.ndarray, np.ndarray], np.ndarray] | None" = None,
+    session_t0_s: float = 0.0,
 ) -> tuple[list[GloveFrame], ImuReadings]:
     """Every sample of ``motion`` as a fresh ``GloveFrame`` (host time = motion time + ``t0_ns``).
 
+    ``heading_error`` and ``session_t0_s`` (the motion's start in session time, s) pass to
+    ``ImuSimulator``: extra heading that continues across the pieces of one session.
     Returns the frames and the raw readings (``true_quat`` etc. for oracles).
     """
     profile = get_profile(profile)
@@ -70,7 +75,8 @@ def glove_frames_from_motion(
     dynamics = dynamics or WearingDynamics()
     rate_hz = 1e9 / float(np.median(np.diff(motion.times_ns))) if len(motion) > 1 else 100.0
     model_R_link = motion.link_rotations() @ mounting_drift(motion, dynamics)
-    readings = ImuSimulator(wearing, profile, rng, rate_hz).measure(model_R_link, motion.wrist_acceleration)
+    simulator = ImuSimulator(wearing, profile, rng, rate_hz, heading_error, session_t0_s)
+    readings = simulator.measure(model_R_link, motion.wrist_acceleration)
     hand = HandSide.parse(motion.hand)
     fresh = np.ones(NUM_IMUS, dtype=bool)
     age = np.zeros(NUM_IMUS, dtype=np.int64)
