@@ -85,8 +85,11 @@ def test_robust_mean_ignores_outliers_and_sign():
 @pytest.mark.parametrize("hand", ["right", "left"])
 @pytest.mark.parametrize(
     "options",
-    [PoseSolverOptions(), PoseSolverOptions(joint_holds=False), PoseSolverOptions(shared_heading=True), PoseSolverOptions(use_priors=False)],
-    ids=["joint-holds", "link-holds", "shared-heading", "no-priors"],
+    [
+        PoseSolverOptions(), PoseSolverOptions(joint_holds=False), PoseSolverOptions(shared_heading=True), PoseSolverOptions(use_priors=False),
+        PoseSolverOptions(hinge_axis_sigma=np.deg2rad(4.0), posture_shared_fraction=0.5),
+    ],
+    ids=["joint-holds", "link-holds", "shared-heading", "no-priors", "hinge-axes-shared-posture"],
 )
 def test_analytic_jacobian_matches_finite_differences(hand, options):
     frames, _, _, holds, readings, _ = _scene(hand, samples=12)
@@ -98,6 +101,7 @@ def test_analytic_jacobian_matches_finite_differences(hand, options):
     # Away from the solution (residuals of tens of degrees, joints past their limits).
     x = rng.normal(0.0, 0.2, problem.n_params)
     x[:16] += h0
+    x[problem.N_A0 :] *= 0.3
     J = problem.jacobian(x)
     numeric = np.empty_like(J)
     for k in range(problem.n_params):

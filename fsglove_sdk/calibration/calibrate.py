@@ -20,7 +20,7 @@ from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.calibration.session import CalibrationCapture
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand.anatomy import model_joint_frames, pose_from_link_rotations
-from fsglove_sdk.hand.model_data import JOINT_NAMES, HandModelData
+from fsglove_sdk.hand.model_data import FINGER_JOINTS, JOINT_NAMES, HandModelData
 from fsglove_sdk.mounting import nominal_link_R_imu
 from fsglove_sdk.rotations import matrix_to_quat, quat_angle, quat_to_matrix
 
@@ -47,6 +47,41 @@ class CalibrationLimits:
 
 
 @dataclass(frozen=True)
+class DiagnosisThresholds:
+    """When a finger's calibration is flagged as probably poor (a warning, not a refusal).
+
+    A finger is flagged when ``hinge / hinge_scale_deg + hold / hold_scale_deg > 2``, with ``hinge``
+    the mean RMS twist/spread of its near-hinge joints over the functional motion and ``hold`` the
+    mean residual of its IMUs in the three reference holds (degrees). The scales were set on the
+    simulated mismatch cohort (``fsglove_sdk.sim.mismatch``, development seeds) so that fingers
+    whose true mean joint error exceeds 5° are flagged and fingers under 3° rarely are; the
+    benchmark reports both rates on held-out seeds.
+    """
+
+    hinge_scale_deg: float = 1.3
+    hold_scale_deg: float = 3.8
+
+
+def diagnose_pose_calibration(pose: PoseCalibration, thresholds: DiagnosisThresholds | None = None) -> dict[str, str]:
+    """Finger → warning for each finger whose residuals say its calibration is probably poor (DiagnosisThresholds)."""
+    thresholds = thresholds or DiagnosisThresholds()
+    hinge = np.rad2deg(pose.hinge_residual_rad)
+    hold = np.rad2deg(pose.hold_residual_rad)
+    out = {}
+    for finger, chain in FINGER_JOINTS.items():
+        joints = np.array(chain)
+        finite = hinge[joints][np.isfinite(hinge[joints])]
+        h = float(finite.mean()) if finite.size else 0.0
+        r = float(hold[:, joints].mean())
+        if h / thresholds.hinge_scale_deg + r / thresholds.hold_scale_deg > 2.0:
+            out[finger] = (
+                f"the {finger} calibration is probably poor (hinge residual {h:.1f}°, hold residual {r:.1f}°): "
+                f"redo the reference poses with that finger straight and relaxed, and bend it fully in the functional motion"
+            )
+    return out
+
+
+@dataclass(frozen=True)
 class CalibrationResult:
     """A calibration and how it was reached.
 
@@ -57,6 +92,7 @@ class CalibrationResult:
         shape: The shape solver's result, or None when shape calibration was skipped.
         dorsal: The tracker alignment, or None without tracker poses.
         compute_ms: Solver time, ms.
+        warnings: Finger → why its calibration is probably poor (``diagnose_pose_calibration``); empty when none is.
     """
 
     profile: CalibrationProfile
@@ -65,6 +101,7 @@ class CalibrationResult:
     shape: object | None = None
     dorsal: DorsalAlignment | None = None
     compute_ms: float = 0.0
+    warnings: dict[str, str] = field(default_factory=dict)
 
 
 def check_capture(capture: CalibrationCapture) -> None:
@@ -190,6 +227,7 @@ def calibrate(
             np.zeros(3) if mount_body_p_wrist is None else mount_body_p_wrist,
         )
     compute_ms = (time.perf_counter() - start) * 1e3
+    warnings = diagnose_pose_calibration(pose)
 
     residuals = {
         "hold_residual_deg": {n: np.rad2deg(pose.hold_residual_rad[i]).round(3).tolist() for i, n in enumerate(REFERENCE_STEPS)},
@@ -197,6 +235,7 @@ def calibrate(
         "heading_spread_deg": round(pose.heading_spread_deg(), 3),
         "hold_spread_deg": {n: np.asarray(v).round(3).tolist() for n, v in capture.hold_spread_deg.items()},
         "compute_ms": round(compute_ms, 2),
+        "warnings": list(warnings.values()),
     }
     if shape is not None:
         residuals["pinch_gap_mm"] = np.asarray(shape.gap_after_mm).round(2).tolist()
@@ -218,5 +257,5 @@ def calibrate(
         residuals=residuals,
         software_version=__version__,
     )
-    return CalibrationResult(profile, pose, pinch_poses, shape, dorsal, compute_ms)
+    return CalibrationResult(profile, pose, pinch_poses, shape, dorsal, compute_ms, warnings)
 

@@ -79,6 +79,13 @@ class PoseSolverOptions:
     link against the hand. The user's imprecision is per joint, so per-link residuals along a finger are
     correlated and grow distally; per joint they are independent. None: per joint when the functional
     motion and the priors are used (the three poses alone then leave the solution poorly pinned)."""
+    hinge_axis_sigma: float | None = None
+    """Prior σ (rad, per axis) of each near-hinge joint's own flexion axis around the model's; the axis
+    (two tilt angles of the joint frame) is then estimated with the installations from the functional
+    motion. None: the model's axes are taken as exact."""
+    posture_shared_fraction: float = 0.0
+    """Fraction of the hold imprecision's variance shared by the three holds (a per-joint random effect:
+    the user's own posture, repeated in every hold). 0: independent holds. Used with per-joint holds."""
 
 
 @dataclass(frozen=True)
@@ -250,7 +257,9 @@ class _Problem:
         self.C0 = C0  # (16, 3, 3) initial installation
         self.P0 = P0  # (3, 3, 3) initial pose rotations
         self.C_nominal = nominal_link_R_imu(hand)
-        self.n_params = self.N_H + self.N_C + 2 + 3 + 3
+        self.n_axis_params = 0 if functional_R is None or options.hinge_axis_sigma is None else 2 * len(HINGE_JOINTS)
+        self.N_A0 = self.N_H + self.N_C + 2 + 3 + 3
+        self.n_params = self.N_A0 + self.n_axis_params
         self.joints = np.arange(1, NUM_IMUS)
         self.parents = JOINT_PARENTS[self.joints]
         self.F = frames[self.joints]  # (15, 3, 3)
@@ -265,6 +274,15 @@ class _Problem:
             self.n_rows += n_samples * (2 * len(HINGE_JOINTS) + len(NO_TWIST_JOINTS) + 3 * len(self.joints))
         if options.use_priors:
             self.n_rows += self.N_C + 2 + 4
+        self.n_rows += self.n_axis_params
+        rho = float(np.clip(options.posture_shared_fraction, 0.0, 0.95)) if options.joint_holds else 0.0
+        # Whitening of each joint's three hold residuals under a shared posture: their mean carries
+        # variance (3ρ + 1 − ρ)σ², the two contrasts (1 − ρ)σ² (Q orthonormal, first row the mean).
+        self.hold_mix = None
+        if rho > 0:
+            Q = np.linalg.qr(np.array([[1.0, 1.0, 1.0], [1.0, -1.0, 0.0], [1.0, 1.0, -2.0]]).T)[0].T
+            Q[0] = np.abs(Q[0])
+            self.hold_mix = np.diag(1.0 / np.sqrt([3 * rho + 1 - rho, 1 - rho, 1 - rho])) @ Q
         # Without the functional motion and the priors nothing sees a common rotation of every
         # C_i against the hand (with the rest pose's tilt and the mean heading): three exact null
         # directions. The gauge rows pin the mean installation correction to the closed-form start.
@@ -286,7 +304,7 @@ class _Problem:
         h = self.headings(x)
         c = x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3)
         g = x[self.N_H + self.N_C : self.N_H + self.N_C + 2]
-        p_vec = np.stack([np.array([g[0], 0.0, g[1]]), x[-6:-3], x[-3:]])
+        p_vec = np.stack([np.array([g[0], 0.0, g[1]]), x[self.N_A0 - 6 : self.N_A0 - 3], x[self.N_A0 - 3 : self.N_A0]])
         A = model_R_imuworld(h)
         E_c, J_c = _exp(c)
         C = E_c @ self.C0
@@ -294,7 +312,25 @@ class _Problem:
         P = E_p @ self.P0
         self._cache_x = np.array(x, copy=True)
         self._cache = (A, C, P, J_c, J_p, g, {})
+        self._set_frames(x)
         return self._cache
+
+    def _set_frames(self, x) -> None:
+        """The joint frames at ``x``: the model's, with each hinge frame tilted by its axis parameters."""
+        self.F_eff = self.F
+        self.axis_Jr = None
+        if self.n_axis_params:
+            v = np.zeros((len(HINGE_JOINTS), 3))
+            v[:, :2] = x[self.N_A0 :].reshape(-1, 2)
+            E, J_l = _exp(v)
+            self.F_eff = self.F.copy()
+            self.F_eff[HINGE_JOINTS - 1] = self.F[HINGE_JOINTS - 1] @ E
+            self.axis_Jr = np.swapaxes(J_l, -1, -2)  # right Jacobian J_r(v) = J_l(v)ᵀ
+
+    def joint_frames(self, x) -> np.ndarray:
+        """``(15, 3, 3)`` frames of joints 1..15 at ``x`` (the estimated hinge axes are their z)."""
+        self._state(x)
+        return self.F_eff
 
     def unpack(self, x):
         A, C, P, *_ = self._state(x)
@@ -313,7 +349,7 @@ class _Problem:
         local = np.swapaxes(parent, -1, -2) @ link[:, self.joints]
         if self.hand is HandSide.LEFT:
             local = _MIRROR @ local @ _MIRROR
-        L = np.swapaxes(self.F, -1, -2) @ local @ self.F
+        L = np.swapaxes(self.F_eff, -1, -2) @ local @ self.F_eff
         angles, D = _euler_zyx_and_rate(L)
         hinge = angles[:, HINGE_JOINTS - 1, :2]
         mcp = angles[:, NO_TWIST_JOINTS - 1, 0]
@@ -321,7 +357,7 @@ class _Problem:
         above = angles - self.hi
         excess = np.maximum(below, 0.0) + np.maximum(above, 0.0)
         limit_sign = (above > 0).astype(float) - (below > 0)
-        return hinge, mcp, excess, (parent, local, D, limit_sign)
+        return hinge, mcp, excess, (parent, local, D, limit_sign, L)
 
     def residuals(self, x) -> np.ndarray:
         A, C, P, J_c, J_p, g, extra = self._state(x)
@@ -335,7 +371,8 @@ class _Problem:
             hold = hold.copy()
             hold[:, 1:] = _log(local)
             extra["joint_hold"] = (hold[:, 1:], parent, local)
-        parts = [hold.ravel() / o.hold_sigma]
+        extra["hold_rows"] = hold
+        parts = [self._mix(hold / o.hold_sigma).ravel()]
         if self.functional_R is not None:
             hinge, mcp, excess, aux = self.functional_terms(A, C)
             extra["functional"] = aux
@@ -348,9 +385,19 @@ class _Problem:
             extra["priors"] = (mounting, rel, norm, axes)
             parts += [mounting.ravel() / o.mounting_sigma, g / o.rest_tilt_sigma]
             parts.append(np.array([axes[0, 1], axes[0, 2], axes[1, 0], axes[1, 2]]) / o.axis_sigma)
+        if self.n_axis_params:
+            parts.append(x[self.N_A0 :] / o.hinge_axis_sigma)
         if self.gauge:
             parts.append(x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3).mean(axis=0) / GAUGE_SIGMA)
         return np.concatenate(parts)
+
+    def _mix(self, rows: np.ndarray) -> np.ndarray:
+        """Hold rows ``(3, 16, 3, ...)`` with each joint's three holds whitened for the shared posture."""
+        if self.hold_mix is None:
+            return rows
+        out = rows.copy()
+        out[:, 1:] = np.einsum("ak,kj...->aj...", self.hold_mix, rows[:, 1:])
+        return out
 
     def _h_col(self, i):
         return np.zeros_like(i) if self.opt.shared_heading else i
@@ -365,7 +412,7 @@ class _Problem:
         imus = np.arange(NUM_IMUS)
         c_cols = self.N_H + 3 * imus[:, None] + np.arange(3)  # (16, 3)
         g_cols = self.N_H + self.N_C + np.arange(2)
-        pose_cols = [g_cols, self.n_params - 6 + np.arange(3), self.n_params - 3 + np.arange(3)]
+        pose_cols = [g_cols, self.N_A0 - 6 + np.arange(3), self.N_A0 - 3 + np.arange(3)]
 
         # Holds: Log(Cᵀ Pᵀ A Obs): C → Exp(δ)C gives Exp(−Cᵀδ)·; P → Exp(ε)P gives Exp(−(PC)ᵀε)·;
         # a heading step turns A about the vertical: Exp((PC)ᵀ up·dh)·.
@@ -397,13 +444,22 @@ class _Problem:
                 J[rj, self.joints[None, :, None]] = d_hj
                 J[rj, self.parents[None, :, None]] = -d_hj
         row = 3 * NUM_IMUS * 3
+        J[:row] = self._mix(J[:row].reshape(3, NUM_IMUS, 3, -1)).reshape(row, -1)
 
         if self.functional_R is not None:
-            parent, local, D, limit_sign = extra["functional"]
+            parent, local, D, limit_sign, L = extra["functional"]
             T = len(self.functional_R)
             # dangles/dω for a left perturbation Exp(ω) of the mirrored local rotation.
-            G = D @ np.swapaxes(self.F, -1, -2) @ self.mu  # (T, 15, 3, 3), per link-frame perturbation
-            Gl = D @ np.swapaxes(self.F, -1, -2)
+            G = D @ np.swapaxes(self.F_eff, -1, -2) @ self.mu  # (T, 15, 3, 3), per link-frame perturbation
+            Gl = D @ np.swapaxes(self.F_eff, -1, -2)
+            d_axis = None
+            if self.n_axis_params:
+                # Frame F·Exp(v), v → v + δ: L → Exp(−ε) L Exp(ε), ε = J_r(v) δ, a left perturbation (L − I) ε.
+                h = HINGE_JOINTS - 1
+                d_axis = np.zeros((T, 15, 3, 2))
+                d_axis[:, h] = (D[:, h] @ (L[:, h] - np.eye(3)) @ self.axis_Jr)[..., :2]
+                axis_of = np.full(15, -1)
+                axis_of[h] = np.arange(len(h))
             # Child C_j → Exp(δ)C_j: local → local·Exp(−δ); parent C_p: local → Exp(δ)·local
             # (``local`` is already mirrored for a left hand).
             d_cc = -(Gl @ local @ self.mu) @ J_c[self.joints]
@@ -429,6 +485,13 @@ class _Problem:
                 if not self.opt.shared_heading:
                     J[r, child[None, :, None]] = dhc
                     J[r, par[None, :, None]] = -dhc
+                if d_axis is not None:
+                    da = d_axis[:, jj, comps] * scale
+                    if sign is not None:
+                        da = da * sign[:, jj, comps][..., None]
+                    has = axis_of[jj] >= 0
+                    a_cols = self.N_A0 + 2 * axis_of[jj][has][:, None] + np.arange(2)  # (H, 2)
+                    J[r[:, has][..., None], a_cols[None, :, None, :]] = da[:, has]
                 row += r.size
 
         if o.use_priors:
@@ -450,6 +513,9 @@ class _Problem:
                 J[row + r_off, pose_cols[k + 1]] = d_k[k, comp] / o.axis_sigma
                 J[row + r_off, g_cols] = d_0[k, comp] / o.axis_sigma
             row += 4
+        if self.n_axis_params:
+            J[row + np.arange(self.n_axis_params), self.N_A0 + np.arange(self.n_axis_params)] = 1.0 / o.hinge_axis_sigma
+            row += self.n_axis_params
         if self.gauge:
             J[row + np.arange(3)[None, :], c_cols] = 1.0 / (NUM_IMUS * GAUGE_SIGMA)
         return J
@@ -526,8 +592,8 @@ def solve_pose_calibration(
     x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
     result = robust_least_squares(problem.residuals, problem.jacobian, x0, scale=options.loss_scale, max_iterations=40, ftol=1e-6, xtol=1e-6)
     A, C, P = problem.unpack(result.x)
-    n_hold = 3 * NUM_IMUS * 3
-    hold_res = np.linalg.norm(problem.residuals(result.x)[:n_hold].reshape(3, NUM_IMUS, 3), axis=-1) * options.hold_sigma
+    problem.residuals(result.x)
+    hold_res = np.linalg.norm(problem._state(result.x)[-1]["hold_rows"], axis=-1)
     hinge_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
         hinge = problem.functional_terms(A, C)[0]
