@@ -9,14 +9,22 @@ motion, pinches, tracker alignment), DiffHCal solves it, and the calibrated
 hand stream runs live — retargeted onto a LEAP hand and exported to MCAP, BVH
 and OpenVR-style JSON. Everything is measured against the simulator's ground
 truth. Plugins are used through the registry, as any application would.
+
+Processes (DESIGN §12): each simulated glove writes its ports from its own process,
+each ``fsglove serve`` is a process, and each hand's consumer (client, calibration,
+live pipeline, scoring, pictures) runs in a process of its own, so one hand's IK or
+exports cannot slow the device or the other hand. Every phase has a deadline and
+fails with a ``DemoError`` naming the hand and the phase.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import queue
+import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,6 +37,7 @@ from fsglove_sdk.calibration.online import OnlineRefiner
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.calibration.session import CalibrationSession
 from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.frame_queue import SourceIdleError
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.measurements import HandMeasurements, measure_hand
@@ -36,6 +45,7 @@ from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST, PULP_GROUPS
 from fsglove_sdk.hand.resolve import load_hand_model
 from fsglove_sdk.hand_stream import HandFrame, HandTracker
 from fsglove_sdk.metrics import joint_angle_error, pinch_distance
+from fsglove_sdk.pipeline import ExporterSink, HandStage, LiveFrame, Pipeline, RetargetStage, TrackerStage
 from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_TRACKERS
 from fsglove_sdk.registry import load
 from fsglove_sdk.report import HandTake, write_pictures
@@ -45,8 +55,30 @@ from fsglove_sdk.sim.glove import SimulatedGlove
 from fsglove_sdk.tracking import PoseAligner, dorsal_angular_speed, estimate_time_offset, tracker_angular_speed
 from fsglove_sdk.transport.client_source import GrpcGloveSource
 
-TRACKER_WAIT_S = 0.03
+TRACKER_WAIT_S = 0.01
 """How long a glove frame waits for the tracker pose of its instant (the tracker's latency differs)."""
+
+START_S = 60.0
+"""Deadline for a hand's process to start its server and client and see every port open."""
+
+PHASE_MARGIN_S = 30.0
+"""Slack past the simulated session's own length before a calibration or stream phase fails."""
+
+IDLE_S = 3.0
+"""The client's idle limit: a stream silent this long has ended (or failed)."""
+
+MAX_INPUT_AGE_S = 0.1
+"""The live pipeline skips (and counts) frames already this old when taken: a live hand shows the newest pose."""
+
+MIN_COMPARED = 0.9
+"""``fsglove demo`` fails when fewer streamed frames than this share could be compared."""
+
+MAX_P99_MS = 50.0
+"""``fsglove demo`` fails when the serial arrival → calibrated frame p99 exceeds this, ms."""
+
+
+class DemoError(RuntimeError):
+    """A demo phase failed or missed its deadline; the message names the hand and the phase."""
 
 MESH_EVERY = 5
 """Mesh error is measured on every n-th streamed frame (the rest use keypoints only)."""
@@ -63,6 +95,14 @@ class HandReport:
         frames_received: Glove frames the gRPC client delivered.
         gaps: Sequence gaps the client reported.
         latency_ms: Serial arrival on the server → frame in the client: p50, p99, max.
+        frames_streamed: Frames the live pipeline calibrated after the calibration.
+        frames_compared: Of those, frames scored against ground truth.
+        e2e_latency_ms: Serial arrival → calibrated, retargeted frame: p50, p99, max.
+        time_reversals: Streamed frames whose time was not after the previous one's.
+        stream_gap_frames: Frames missing from the streamed sequence (stalls, flow-control drops).
+        too_old: Frames the live pipeline skipped as older than ``MAX_INPUT_AGE_S`` when taken.
+        sink_dropped: Sink → frames it missed by falling behind.
+        stage_cpu_ms: Stage → CPU time per frame, ms.
         calibration: The calibration result (profile, residuals).
         profile_path: Where the profile went.
         tracker_offset_ms: Estimated tracker→glove time offset, ms (and its confidence).
@@ -89,6 +129,14 @@ class HandReport:
     frames_received: int = 0
     gaps: int = 0
     latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    frames_streamed: int = 0
+    frames_compared: int = 0
+    e2e_latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    time_reversals: int = 0
+    stream_gap_frames: int = 0
+    too_old: int = 0
+    sink_dropped: dict[str, int] = field(default_factory=dict)
+    stage_cpu_ms: dict[str, float] = field(default_factory=dict)
     calibration: CalibrationResult | None = None
     profile_path: Path | None = None
     tracker_offset_ms: tuple[float, float] = (float("nan"), 0.0)
@@ -107,6 +155,24 @@ class HandReport:
     pictures: list[Path] = field(default_factory=list)
     clock_offset_error_ms: float = float("nan")
     refinement_deg: float = float("nan")
+
+    @property
+    def compared_fraction(self) -> float:
+        """Frames compared / frames streamed (0 when nothing streamed)."""
+        return self.frames_compared / self.frames_streamed if self.frames_streamed else 0.0
+
+    def failures(self) -> list[str]:
+        """Why this hand's run cannot be trusted (empty when it can)."""
+        out = []
+        if self.compared_fraction < MIN_COMPARED:
+            out.append(f"{self.hand.value}: only {self.frames_compared} of {self.frames_streamed} streamed frames "
+                       f"could be compared with ground truth (need {MIN_COMPARED:.0%})")  # fmt: skip
+        if not self.e2e_latency_ms[1] <= MAX_P99_MS:
+            out.append(f"{self.hand.value}: serial arrival → calibrated frame p99 {self.e2e_latency_ms[1]:.1f} ms "
+                       f"exceeds {MAX_P99_MS:.0f} ms")  # fmt: skip
+        if self.time_reversals:
+            out.append(f"{self.hand.value}: {self.time_reversals} streamed frames went back in time")
+        return out
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
@@ -151,7 +217,17 @@ class DemoReport:
                 "retarget_p99_ms": h.retarget_ms[1],
                 "betas": [float(b) for b in h.calibration.profile.betas] if h.calibration else [],
                 "true_betas": [float(b) for b in h.true_betas],
-                "compared_frames": int(len(h.joint_error_deg)),
+                "frames_streamed": h.frames_streamed,
+                "compared_frames": h.frames_compared,
+                "compared_fraction": h.compared_fraction,
+                "e2e_latency_p50_ms": h.e2e_latency_ms[0],
+                "e2e_latency_p99_ms": h.e2e_latency_ms[1],
+                "e2e_latency_max_ms": h.e2e_latency_ms[2],
+                "time_reversals": h.time_reversals,
+                "stream_gap_frames": h.stream_gap_frames,
+                "too_old_skipped": h.too_old,
+                "sink_dropped": h.sink_dropped,
+                "stage_cpu_ms": h.stage_cpu_ms,
                 "exports": [p.name for p in h.exports],
             }
         return out
@@ -176,7 +252,7 @@ def _hand_local(pose: np.ndarray) -> np.ndarray:
 
 
 class _HandRun:
-    """One hand's pipeline: glove → serve → client → calibration → stream → retarget → export."""
+    """One hand's pipeline: glove → serve → client → calibration → live pipeline → scoring."""
 
     def __init__(self, hand: HandSide, seed: int, stream_s: float, out_dir: Path, emit: Callable[[str, object], None]) -> None:
         self.hand = hand
@@ -185,7 +261,9 @@ class _HandRun:
         self.model = load_hand_model(hand)
         self.betas = subject_betas(seed, self.model.num_betas)
         self.report = HandReport(hand=hand, true_betas=self.betas)
-        self.motion, self.spans, _ = session_motion(self.model, self.betas, seed, stream_s)
+        self.motion, self.spans, performance = session_motion(self.model, self.betas, seed, stream_s)
+        self.calibration_s = len(performance.motion) / 100.0
+        self.session_s = len(self.motion) / 100.0
         self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion)
         self.true_hand = FastHand(self.model, self.betas)
         # The tracker's world and its mount on the hand: what the calibration must find.
@@ -193,12 +271,14 @@ class _HandRun:
         self.body_T_wrist = np.eye(4)
         self.body_T_wrist[:3, :3] = axis_angle_to_matrix(np.array([0.05, -0.1, 0.15]))
         self.body_T_wrist[:3, 3] = [0.0, -0.035, 0.01]
-        self.error: BaseException | None = None
         self._server: subprocess.Popen | None = None
         self._client: GrpcGloveSource | None = None
         self._aligner: PoseAligner | None = None
         self._tracker = None
         self._closed = False
+
+    def _fail(self, phase: str, why: str) -> DemoError:
+        return DemoError(f"{self.hand.value} hand, {phase}: {why}")
 
     def start(self) -> None:
         """Open the ports, start ``fsglove serve`` and the client, then the glove and the tracker."""
@@ -210,17 +290,19 @@ class _HandRun:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + START_S
         while not _listening(port):
-            if self._server.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"fsglove serve did not start: {self._server.stderr.read().decode(errors='replace')[-500:]}")
+            if self._server.poll() is not None:
+                raise self._fail("start", f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")
+            if time.monotonic() > deadline:
+                raise self._fail("start", f"fsglove serve did not listen on 127.0.0.1:{port} within {START_S:g} s")
             time.sleep(0.05)
-        self._client = GrpcGloveSource(f"127.0.0.1:{port}")
+        self._client = GrpcGloveSource(f"127.0.0.1:{port}", idle_timeout_s=IDLE_S)
         while not all(h.connected for h in self._client.health()):
             if self._server.poll() is not None:
-                raise RuntimeError(f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")
+                raise self._fail("start", f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{self.hand.value}: fsglove serve did not open the glove's ports within 30 s")
+                raise self._fail("start", f"fsglove serve did not open the glove's ports within {START_S:g} s")
             time.sleep(0.05)
         self.emit("stage", f"{self.hand.value}: fsglove serve on 127.0.0.1:{port} reads 16 virtual serial ports ({self.glove.port_paths[0]}, ...)")
         tracker_cls = load(GROUP_TRACKERS, "sim")
@@ -233,25 +315,33 @@ class _HandRun:
         self.glove.start()
 
     def run(self) -> None:
+        """Calibrate, stream and score; ``close`` in every case."""
         try:
-            self._run()
-        except BaseException as exc:  # reported by the caller, after the other hand finished
-            self.error = exc
+            frames = self._client.frames()
+            result, calib_frames = self._calibrate(frames)
+            self._align_tracker(calib_frames)
+            self._stream(frames, result)
         finally:
             self.close()
 
-    def _run(self) -> None:
+    def _calibrate(self, frames) -> tuple[CalibrationResult, list]:
         session = CalibrationSession()
-        frames = self._client.frames()
         calib_frames = []
-        for frame in frames:
-            calib_frames.append(frame)
-            progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
-            self.emit("progress", (self.hand, progress))
-            if session.complete:
-                break
+        limit = self.calibration_s + PHASE_MARGIN_S
+        deadline = time.monotonic() + limit
+        try:
+            for frame in frames:
+                calib_frames.append(frame)
+                progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
+                self.emit("progress", (self.hand, progress))
+                if session.complete:
+                    break
+                if time.monotonic() > deadline:
+                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s")
+        except SourceIdleError as exc:
+            raise self._fail("calibration capture", f"the stream went silent during step {session.current.name} ({exc})") from None
         if not session.complete:
-            raise RuntimeError(f"{self.hand.value}: the stream ended during calibration step {session.current.name}")
+            raise self._fail("calibration capture", f"the stream ended during step {session.current.name}")
         self.emit("stage", f"{self.hand.value}: calibration captured; solving pose, shape and tracker alignment")
         ruler = measure_hand(self.model, self.betas)
         rng = np.random.default_rng(int(self.hand is HandSide.LEFT))
@@ -260,22 +350,23 @@ class _HandRun:
         result = calibrate(session.capture, self.model, measurements=measured, mount_body_p_wrist=mount_prior, user="simulated")
         profile_path = save_profile(result.profile, self.out_dir / f"profile_{self.hand.value}.json")
         self.report.calibration, self.report.profile_path = result, profile_path
+        return result, calib_frames
 
+    def _align_tracker(self, calib_frames: list) -> None:
         gt, gs = dorsal_angular_speed(calib_frames)
         tt, ts = tracker_angular_speed(self._aligner.received, clock="tracker")
         estimate = estimate_time_offset(gt, gs, tt, ts, max_offset_ns=100_000_000)
         self._aligner.set_offset(estimate.offset_ns)
         self.report.tracker_offset_ms = (estimate.offset_ns / 1e6, estimate.confidence)
-        self.emit("stage", f"{self.hand.value}: profile {profile_path.name}; tracker offset {estimate.offset_ns / 1e6:+.1f} ms; streaming")
-        self._stream(frames, result)
+        self.emit("stage", f"{self.hand.value}: profile {self.report.profile_path.name}; tracker offset "
+                           f"{estimate.offset_ns / 1e6:+.1f} ms; streaming")  # fmt: skip
 
     def _stream(self, frames, result: CalibrationResult) -> None:
+        """The live pipeline until the simulated session is over; scoring afterwards, off the live path."""
         profile = result.profile
         # Online refinement is on in the demo: it keeps re-estimating the installations from the
         # hinge and joint-limit priors while the hand moves.
         refiner = OnlineRefiner(profile.link_R_imu, model_joint_frames(self.model), self.hand)
-        tracker = HandTracker(profile, self.model, refiner=refiner)
-        est_hand = FastHand(self.model, profile.betas)
         retargeter = load(GROUP_RETARGETERS, "mink")(robot=f"leap_{self.hand.value}", model=self.model)
         stem = self.out_dir / f"demo_{self.hand.value}"
         exporters = [
@@ -283,55 +374,82 @@ class _HandRun:
             load(GROUP_EXPORTERS, "bvh")(f"{stem}.bvh", {"hand": self.hand.value}),
             load(GROUP_EXPORTERS, "openvr")(f"{stem}.openvr.jsonl", {}),
         ]
+        scoring = _ScoringSink(self._client)
+        pipeline = Pipeline(
+            [TrackerStage(self._aligner, TRACKER_WAIT_S), HandStage(HandTracker(profile, self.model, refiner=refiner)),
+             RetargetStage(retargeter)],
+            [ExporterSink(exporters[0], raw=True), ExporterSink(exporters[1]), ExporterSink(exporters[2]), scoring],
+            stop=self._session_over,
+            deadline_s=self.session_s - self.calibration_s + PHASE_MARGIN_S,
+            max_age_s=MAX_INPUT_AGE_S,
+        )  # fmt: skip
+        live = pipeline.run(frames)
+        if live.ended_by == "idle" and not self.glove.finished:
+            raise self._fail("stream", f"the stream went silent before the session ended ({live.idle_error})")
+        if live.ended_by == "deadline":
+            raise self._fail("stream", f"the session did not end within {pipeline.deadline_s:.0f} s")
+        r = self.report
+        r.frames_streamed = scoring.count
+        r.e2e_latency_ms = tuple(live.latency_ms(q) for q in (50, 99, 100)) if live.frames_out else r.e2e_latency_ms
+        r.time_reversals = live.time_reversals
+        r.stream_gap_frames = live.gap_frames
+        r.too_old = live.too_old
+        r.sink_dropped = live.sink_dropped
+        r.stage_cpu_ms = {s.name: s.summary()["cpu_ms_per_item"] for s in live.stages}
+        retarget = next(s for s in live.stages if s.name == "retarget")
+        if retarget.items:
+            r.retarget_ms = (retarget.wall_ms(50), retarget.wall_ms(99))
+        if live.sink_errors:
+            raise self._fail("stream", f"sinks failed: {live.sink_errors}")
+        r.exports = [Path(e.path) for e in exporters]
+        r.refinement_deg = float(refiner.correction_deg.max())
+        self._score(scoring)
+
+    def _session_over(self, item: LiveFrame) -> bool:
+        """True once the glove has written its last tick and this frame is from the end of it."""
+        if not self.glove.finished:
+            return False
+        records = self.glove.ground_truth.frames()
+        return bool(records) and item.glove.frame_time_ns >= records[-1].host_time_ns - self.glove.period_ns
+
+    def _score(self, scoring: "_ScoringSink") -> None:
+        """Every streamed frame against the simulator's ground truth."""
         heldout = {f: self.spans[f"heldout_pinch_{f}"] for f in PINCH_FINGERS}
         pinch_mm = {f: [] for f in PINCH_FINGERS}
         robot_closed = {f: [] for f in PINCH_FINGERS}
-        times, joint_err, tip_err, mesh_err, wrist_err, retarget_ns, clock_err, true_poses = [], [], [], [], [], [], [], []
+        times, joint_err, tip_err, mesh_err, wrist_err, true_poses = [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
         truth_index = _TruthIndex(self.glove.ground_truth)
-        try:
-            for n, frame in enumerate(frames):
-                if self.glove.finished and frame.frame_time_ns > self.glove.ground_truth.frames()[-1].host_time_ns:
-                    break  # the simulated session is over; the server only repeats stale frames now
-                hand_frame = tracker.process(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
-                start = time.perf_counter_ns()
-                robot = retargeter.step(hand_frame)
-                retarget_ns.append(time.perf_counter_ns() - start)
-                exporters[0].write(frame)
-                for exporter in exporters:
-                    exporter.write(hand_frame)
-                # The true offset is 0 here (one machine, one clock): what the client estimates is its error.
-                clock_err.append(self._client.clock.offset_at(frame.frame_time_ns))
-                truth = truth_index.find(frame)
-                self.report.hand_frames.append(hand_frame)
-                true_poses.append(truth.pose if truth is not None else np.full((16, 3), np.nan))
-                if truth is None or not hand_frame.joint_valid.all():
-                    continue
-                t0 = frame.frame_time_ns if t0 is None else t0
-                times.append((frame.frame_time_ns - t0) / 1e9)
-                joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
-                _, _, true_kp = self.true_hand.forward(truth.pose)
-                est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
-                tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
-                if hand_frame.tracked:
-                    wrist_err.append(np.linalg.norm(hand_frame.world_p_wrist - (rest_wrist + truth.wrist_position)) * 1e3)
-                index = int(truth.frame_index)
-                in_pinch = next((f for f, (a, b) in heldout.items() if a + 20 <= index < b), None)
-                if in_pinch or n % MESH_EVERY == 0:
-                    est_v, est_j, _ = est_hand.forward(_hand_local(hand_frame.pose))
-                    true_v, true_j, _ = self.true_hand.forward(_hand_local(truth.pose))
-                    est_v = est_v - est_j[0]
-                    true_v = true_v - true_j[0]
-                    mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
-                    if in_pinch:
-                        groups = self.model.vertex_groups
-                        pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
-                        robot_closed[in_pinch].append(robot.diagnostics.pinch_weight.get(_robot_finger(in_pinch), 0.0) >= 0.5)
-        finally:
-            for exporter in exporters:
-                exporter.close()
+        est_hand = FastHand(self.model, self.report.calibration.profile.betas)
+        for n, (frame, hand_frame, robot) in enumerate(scoring.items):
+            truth = truth_index.find(frame)
+            self.report.hand_frames.append(hand_frame)
+            true_poses.append(truth.pose if truth is not None else np.full((16, 3), np.nan))
+            if truth is None:
+                continue
+            t0 = frame.frame_time_ns if t0 is None else t0
+            times.append((frame.frame_time_ns - t0) / 1e9)
+            joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
+            _, _, true_kp = self.true_hand.forward(truth.pose)
+            est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
+            tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
+            if hand_frame.tracked:
+                wrist_err.append(np.linalg.norm(hand_frame.world_p_wrist - (rest_wrist + truth.wrist_position)) * 1e3)
+            index = int(truth.frame_index)
+            in_pinch = next((f for f, (a, b) in heldout.items() if a + 20 <= index < b), None)
+            if in_pinch or n % MESH_EVERY == 0:
+                est_v, est_j, _ = est_hand.forward(_hand_local(hand_frame.pose))
+                true_v, true_j, _ = self.true_hand.forward(_hand_local(truth.pose))
+                est_v = est_v - est_j[0]
+                true_v = true_v - true_j[0]
+                mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
+                if in_pinch:
+                    groups = self.model.vertex_groups
+                    pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
+                    robot_closed[in_pinch].append(robot.diagnostics.pinch_weight.get(_robot_finger(in_pinch), 0.0) >= 0.5)
         r = self.report
+        r.frames_compared = len(joint_err)
         r.times_s = np.array(times)
         r.true_poses = np.array(true_poses).reshape(-1, 16, 3)
         r.joint_error_deg = np.array(joint_err).reshape(-1, 15)
@@ -340,10 +458,8 @@ class _HandRun:
         r.wrist_error_mm = np.array(wrist_err)
         r.pinch_mm = {f: float(np.median(v)) for f, v in pinch_mm.items() if v}
         r.robot_pinch = {f: float(np.mean(v)) for f, v in robot_closed.items() if v and _robot_finger(f)}
-        r.retarget_ms = (float(np.percentile(retarget_ns, 50)) / 1e6, float(np.percentile(retarget_ns, 99)) / 1e6) if retarget_ns else r.retarget_ms
-        r.exports = [Path(e.path) for e in exporters]
-        r.refinement_deg = float(refiner.correction_deg.max())
-        r.clock_offset_error_ms = float(np.median(np.abs(clock_err))) / 1e6 if clock_err else float("nan")
+        clock_err = np.abs(np.array(scoring.clock_offsets, dtype=float))
+        r.clock_offset_error_ms = float(np.median(clock_err)) / 1e6 if clock_err.size else float("nan")
 
     def close(self) -> None:
         """Stop everything and collect the counters. Idempotent."""
@@ -370,6 +486,29 @@ class _HandRun:
                 self._server.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self._server.kill()
+
+
+class _ScoringSink:
+    """Keeps what scoring needs from each streamed frame; the scoring itself runs after the stream."""
+
+    name = "scoring"
+
+    def __init__(self, client: GrpcGloveSource) -> None:
+        self._client = client
+        self.items: list[tuple] = []
+        self.clock_offsets: list[int] = []
+
+    @property
+    def count(self) -> int:
+        return len(self.items)
+
+    def write(self, item: LiveFrame) -> None:
+        self.items.append((item.glove, item.hand, item.robot))
+        # The true offset is 0 here (one machine, one clock): what the client estimates is its error.
+        self.clock_offsets.append(self._client.clock.offset_at(item.glove.frame_time_ns))
+
+    def close(self) -> None:
+        """Nothing to flush: the items stay for scoring."""
 
 
 class _TruthIndex:
@@ -400,6 +539,30 @@ def _robot_finger(human: str) -> str | None:
     return {"index": "index", "middle": "middle", "ring": "ring"}.get(human)
 
 
+def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue") -> None:
+    """One hand end to end in this (child) process; events, then the report or the error, go to ``events``."""
+    # SIGTERM (the parent giving up) unwinds like Ctrl-C, so exports are finalised on the way out.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    side = HandSide.parse(hand)
+    try:
+        run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)))
+        try:
+            run.start()
+            run.run()
+        finally:
+            run.close()
+        r = run.report
+        events.put(("stage", f"{hand}: drawing pictures"))
+        take = HandTake(r.calibration.profile, r.hand_frames, r.true_poses, r.true_betas)
+        r.pictures = sorted(write_pictures(take, run.model, out_dir).pictures.values())
+        # The streamed frames stay here; the parent needs the figures.
+        r.hand_frames, r.true_poses = [], np.empty((0, 16, 3))
+        events.put(("result", r))
+    except BaseException as exc:  # reported to the parent, which names the hand and exits non-zero
+        message = str(exc) if isinstance(exc, DemoError) else f"{hand} hand: {type(exc).__name__}: {exc}"
+        events.put(("error", message))
+
+
 def run_demo(
     out_dir: Path,
     seed: int = 7,
@@ -407,40 +570,57 @@ def run_demo(
     hands: tuple[str, ...] = ("right", "left"),
     on_event: Callable[[str, object], None] | None = None,
 ) -> DemoReport:
-    """Run both hands end to end (in parallel) and measure them against ground truth.
+    """Run each hand end to end in its own process (in parallel) and measure it against ground truth.
 
     ``on_event(kind, payload)`` receives ``("stage", str)`` and ``("progress", (hand, StepProgress))``.
+    Raises ``DemoError`` naming the hand and the phase when one fails or misses its deadline.
     """
+    if not stream_s > 0:
+        raise ValueError(f"stream_s must be > 0 s, got {stream_s}")
+    sides = [HandSide.parse(h).value for h in hands]
+    if not sides or len(set(sides)) != len(sides):
+        raise ValueError(f"hands must name 'right' and/or 'left' once each, got {list(hands)}")
     emit = on_event or (lambda kind, payload: None)
     out_dir.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
     start = time.perf_counter()
-    runs = [_HandRun(HandSide.parse(h), seed + i, stream_s, out_dir, emit) for i, h in enumerate(hands)]
-    timings["simulate users (motion, pinches)"] = time.perf_counter() - start
+    ctx = multiprocessing.get_context("spawn")
+    events = ctx.Queue()
+    procs = {
+        hand: ctx.Process(target=_hand_process, args=(hand, seed + i, stream_s, out_dir, events), name=f"fsglove-demo-{hand}")
+        for i, hand in enumerate(sides)
+    }
+    # Generous: the session's own length (calibration ≈ 40 s + stream), start-up and pictures.
+    deadline = time.monotonic() + START_S + 2 * PHASE_MARGIN_S + 60.0 + stream_s
+    reports: dict[str, HandReport] = {}
+    errors: list[str] = []
     try:
-        t = time.perf_counter()
-        for run in runs:
-            run.start()
-        timings["start servers, clients, trackers"] = time.perf_counter() - t
-        t = time.perf_counter()
-        threads = [threading.Thread(target=run.run, name=f"demo-{run.hand.value}") for run in runs]
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-        timings["calibrate + stream (real time)"] = time.perf_counter() - t
+        for proc in procs.values():
+            proc.start()
+        while len(reports) + len(errors) < len(procs):
+            try:
+                kind, payload = events.get(timeout=1.0)
+            except queue.Empty:
+                dead = [h for h, p in procs.items() if not p.is_alive() and h not in reports and p.exitcode not in (0, None)]
+                if dead and events.empty():
+                    errors += [f"{h} hand: its process died (exit code {procs[h].exitcode})" for h in dead]
+                    break
+                if time.monotonic() > deadline:
+                    errors.append(f"demo did not finish within {deadline - start:.0f} s")
+                    break
+                continue
+            if kind == "result":
+                reports[payload.hand.value] = payload
+            elif kind == "error":
+                errors.append(payload)
+            else:
+                emit(kind, payload)
     finally:
-        for run in runs:
-            run.close()
-    for run in runs:
-        if run.error is not None:
-            raise RuntimeError(f"{run.hand.value} hand: {run.error}") from run.error
-    t = time.perf_counter()
-    for run in runs:
-        r = run.report
-        emit("stage", f"{run.hand.value}: drawing pictures")
-        take = HandTake(r.calibration.profile, r.hand_frames, r.true_poses, r.true_betas)
-        r.pictures = sorted(write_pictures(take, run.model, out_dir).pictures.values())
-    timings["pictures"] = time.perf_counter() - t
-    return DemoReport({run.hand.value: run.report for run in runs}, out_dir, timings)
-
+        for proc in procs.values():
+            proc.join(timeout=15.0)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5.0)
+    if errors:
+        raise DemoError("; ".join(errors))
+    timings = {"simulate, calibrate, stream, score and draw (both hands in parallel)": time.perf_counter() - start}
+    return DemoReport({hand: reports[hand] for hand in sides}, out_dir, timings)

@@ -12,7 +12,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=7, help="first simulated subject")
     p.add_argument("--stream", type=float, default=20.0, help="seconds of calibrated stream after the calibration")
     p.add_argument("--quick", action="store_true", help="short stream (3 s) for a fast check")
-    p.add_argument("--hands", default="right,left", help="comma-separated hands to simulate")
+    p.add_argument("--hands", default="right,left", help="comma-separated hands to simulate: right, left or both")
     p.add_argument("--out", default="demo_output", help="folder for the outputs")
     p.set_defaults(func=run)
 
@@ -32,7 +32,10 @@ def summary_rows(report) -> list[tuple[str, ...]]:
 
     row("glove ticks written / frames delivered", lambda h: f"{h.ticks} / {h.frames_received}")
     row("IMU samples dropped / corrupted (injected)", lambda h: f"{h.injected.get('dropped', 0)} / {h.injected.get('corrupted', 0)}")
-    row("serial arrival → client, p50 / p99 (busy demo process)", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
+    row("frames compared / streamed (scored against ground truth)", lambda h: f"{h.frames_compared} / {h.frames_streamed} ({100 * h.compared_fraction:.1f}%)")
+    row("stream gaps / too old when taken (frames) / time reversals", lambda h: f"{h.stream_gap_frames} / {h.too_old} / {h.time_reversals}")
+    row("serial arrival → client, p50 / p99", lambda h: f"{h.latency_ms[0]:.1f} / {h.latency_ms[1]:.1f} ms")
+    row("serial arrival → calibrated, retargeted frame, p50 / p99", lambda h: f"{h.e2e_latency_ms[0]:.1f} / {h.e2e_latency_ms[1]:.1f} ms")
     row("client clock-offset error (true offset 0)", lambda h: f"{h.clock_offset_error_ms:.2f} ms")
     row("calibration compute", lambda h: f"{h.calibration.compute_ms:.0f} ms")
     row("IMU heading spread found", lambda h: f"{h.calibration.profile.residuals['heading_spread_deg']:.1f}°")
@@ -56,8 +59,15 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from fsglove_sdk.demo import run_demo
+    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.demo import DemoError, run_demo
 
+    stream = 3.0 if args.quick else args.stream
+    hands = tuple(h.strip() for h in args.hands.split(",") if h.strip())
+    if not stream > 0:
+        raise CliError(f"--stream must be a positive number of seconds, got {args.stream:g}")
+    if not hands or any(h not in ("right", "left") for h in hands) or len(set(hands)) != len(hands):
+        raise CliError(f"--hands must be right, left or right,left; got {args.hands!r}")
     console = Console()
     start = time.monotonic()
 
@@ -71,9 +81,11 @@ def run(args: argparse.Namespace) -> int:
                 console.print(f"{stamp}   {hand.value:<5} [green]✓[/green] {progress.step.name}")
 
     console.rule("fsglove demo — simulated gloves, no hardware, no MANO licence")
-    stream = 3.0 if args.quick else args.stream
-    hands = tuple(h.strip() for h in args.hands.split(",") if h.strip())
-    report = run_demo(Path(args.out), seed=args.seed, stream_s=stream, hands=hands, on_event=on_event)
+    try:
+        report = run_demo(Path(args.out), seed=args.seed, stream_s=stream, hands=hands, on_event=on_event)
+    except DemoError as exc:
+        console.print(f"[bold red]fsglove demo failed:[/bold red] {exc}")
+        return 1
 
     import json
 
@@ -90,4 +102,7 @@ def run(args: argparse.Namespace) -> int:
     console.print(f"outputs in [bold]{report.out_dir.resolve()}[/bold]:")
     for path in sorted(report.out_dir.iterdir()):
         console.print(f"  {path.name}")
-    return 0
+    failures = [f for h in report.hands.values() for f in h.failures()]
+    for failure in failures:
+        console.print(f"[bold red]fsglove demo failed:[/bold red] {failure}")
+    return 1 if failures else 0

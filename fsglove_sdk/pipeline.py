@@ -1,0 +1,322 @@
+"""The one live pipeline every live command uses (DESIGN §12).
+
+::
+
+    source frames ─▶ stages (in order, in the caller's thread) ─▶ sinks (each in its own thread)
+                     [tracker align] → HandTracker → [retargeter]   exporters, robot output, scoring, viewers
+
+A stage is any object with ``name`` and ``step(item) -> item | None`` (``None``
+drops the item for the stages after it); it fills in a ``LiveFrame``. A sink is any
+object with ``write(item)`` and ``close()``; it gets its own thread behind a
+bounded drop-oldest queue, so a slow sink never holds back the stages or the other
+sinks, and what it missed is counted. The pipeline owns those threads and their
+shutdown: on the end of the stream, a ``stop`` condition, its deadline, an error or
+Ctrl-C, every sink is drained and closed (files are finalised), then the cause is
+returned or re-raised.
+
+Time on the way: the input's frame times must increase (reversals are counted),
+``seq`` jumps are counted as gap frames, and each frame's latency from serial
+arrival (its earliest fresh sample's host time) to the end of the stages is kept.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from fsglove_sdk.datamodel import GloveFrame, RigidBodyPose
+from fsglove_sdk.frame_queue import FrameQueue, SourceIdleError
+
+DEFAULT_SINK_QUEUE = 512
+"""Items a sink may fall behind before its oldest are dropped (5 s at 100 Hz)."""
+
+SINK_CLOSE_S = 10.0
+"""How long closing waits for a sink to drain and finalise its file."""
+
+
+@dataclass
+class LiveFrame:
+    """One glove frame on its way through the pipeline; stages fill in the rest.
+
+    Attributes:
+        glove: The synchronized glove frame.
+        arrival_ns: Serial arrival of its earliest fresh sample, local ``time.monotonic_ns`` clock.
+        tracker_pose: Dorsal tracker pose at the frame's time, when a tracker stage ran.
+        hand: The calibrated hand frame, when a hand stage ran.
+        robot: The retargeting result, when a retarget stage ran.
+        done_ns: When the last stage finished, ``time.monotonic_ns``.
+    """
+
+    glove: GloveFrame
+    arrival_ns: int
+    tracker_pose: RigidBodyPose | None = None
+    hand: Any = None
+    robot: Any = None
+    done_ns: int = 0
+
+    @property
+    def latency_ns(self) -> int:
+        """Serial arrival → end of the stages, ns."""
+        return self.done_ns - self.arrival_ns
+
+
+class Stage(Protocol):
+    name: str
+
+    def step(self, item: LiveFrame) -> LiveFrame | None: ...
+
+
+class Sink(Protocol):
+    def write(self, item: LiveFrame) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def arrival_time_ns(frame: GloveFrame) -> int:
+    """Host receive time of the frame's earliest fresh sample (its frame time when none is fresh), ns."""
+    times = [s.host_time_ns for k, s in enumerate(frame.samples) if s is not None and frame.fresh[k]]
+    return min(times) if times else frame.frame_time_ns
+
+
+class TrackerStage:
+    """Looks up the dorsal tracker's pose at the frame's time (waits at most ``wait_s`` for it)."""
+
+    name = "tracker"
+
+    def __init__(self, aligner: Any, wait_s: float = 0.01) -> None:
+        self.aligner = aligner
+        self.wait_s = wait_s
+
+    def step(self, item: LiveFrame) -> LiveFrame:
+        item.tracker_pose = self.aligner.pose_at(item.glove.frame_time_ns, timeout_s=self.wait_s)
+        return item
+
+
+class HandStage:
+    """Calibrates the glove frame into a ``HandFrame`` with a ``HandTracker``."""
+
+    name = "hand"
+
+    def __init__(self, tracker: Any) -> None:
+        self.tracker = tracker
+
+    def step(self, item: LiveFrame) -> LiveFrame:
+        item.hand = self.tracker.process(item.glove, item.tracker_pose)
+        return item
+
+
+class RetargetStage:
+    """Retargets the hand frame onto a robot hand (``Retargeter.step``)."""
+
+    name = "retarget"
+
+    def __init__(self, retargeter: Any) -> None:
+        self.retargeter = retargeter
+
+    def step(self, item: LiveFrame) -> LiveFrame:
+        item.robot = self.retargeter.step(item.hand)
+        return item
+
+
+class ExporterSink:
+    """Feeds an ``Exporter``: the hand frame, and first the glove frame for ``raw`` exporters (MCAP)."""
+
+    def __init__(self, exporter: Any, raw: bool = False) -> None:
+        self.exporter = exporter
+        self.raw = raw
+
+    def write(self, item: LiveFrame) -> None:
+        if self.raw:
+            self.exporter.write(item.glove)
+        if item.hand is not None:
+            self.exporter.write(item.hand)
+
+    def close(self) -> None:
+        self.exporter.close()
+
+
+@dataclass
+class StageStats:
+    """CPU and wall time one stage spent, over the items it stepped (recent wall times kept per item)."""
+
+    name: str
+    items: int = 0
+    cpu_ns: int = 0
+    wall_ns: int = 0
+    recent_wall_ns: deque[int] = field(default_factory=lambda: deque(maxlen=100_000))
+
+    def wall_ms(self, q: float) -> float:
+        """``q``-th percentile of the recent per-item wall time, ms."""
+        return float(np.percentile(np.fromiter(self.recent_wall_ns, dtype=np.int64), q)) / 1e6 if self.recent_wall_ns else float("nan")
+
+    def summary(self) -> dict[str, float]:
+        n = max(self.items, 1)
+        return {"items": self.items, "cpu_ms_per_item": self.cpu_ns / n / 1e6, "wall_ms_per_item": self.wall_ns / n / 1e6}
+
+
+@dataclass
+class PipelineReport:
+    """What a run did. Times ns unless named otherwise.
+
+    Attributes:
+        frames_in: Glove frames taken from the source.
+        frames_out: Frames that passed every stage.
+        too_old: Frames skipped because they were already older than ``max_age_s`` when taken
+            (after a pause of the consumer: the newest frame matters, not the backlog).
+        gap_frames: Frames missing from the input's ``seq`` (stalls, drops upstream).
+        time_reversals: Input frames whose time was not after the previous frame's.
+        latency_ns: ``(frames_out,)`` serial arrival → end of the stages.
+        stages: Per stage CPU/wall time.
+        sink_dropped: Sink name → items it missed because it fell behind.
+        sink_errors: Sink name → the error that stopped it (the others carried on).
+        ended_by: ``"end"`` (source ended), ``"stop"``, ``"deadline"``, ``"idle"`` (the source
+            raised ``SourceIdleError``: silent past its idle limit).
+        idle_error: The idle error's message, when ``ended_by == "idle"``.
+        wall_s: Duration of the run, s.
+    """
+
+    frames_in: int = 0
+    frames_out: int = 0
+    too_old: int = 0
+    gap_frames: int = 0
+    time_reversals: int = 0
+    latency_ns: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    stages: list[StageStats] = field(default_factory=list)
+    sink_dropped: dict[str, int] = field(default_factory=dict)
+    sink_errors: dict[str, str] = field(default_factory=dict)
+    ended_by: str = "end"
+    idle_error: str = ""
+    wall_s: float = 0.0
+
+    def latency_ms(self, q: float) -> float:
+        """``q``-th percentile of the latency, ms (NaN when nothing passed)."""
+        return float(np.percentile(self.latency_ns, q)) / 1e6 if self.latency_ns.size else float("nan")
+
+
+class _SinkThread:
+    def __init__(self, sink: Sink, maxlen: int) -> None:
+        self.sink = sink
+        self.name = getattr(sink, "name", None) or type(getattr(sink, "exporter", sink)).__name__
+        self.queue: FrameQueue[LiveFrame] = FrameQueue(maxlen, name=f"sink {self.name}")
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name=f"fsglove-sink-{self.name}", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            for item in self.queue:
+                self.sink.write(item)
+        except BaseException as exc:  # reported in the run's report; the other sinks carry on
+            self.error = exc
+        finally:
+            self.queue.close()
+
+
+class Pipeline:
+    """Stages and sinks run over a stream of glove frames.
+
+    Args:
+        stages: Applied in order to each frame, in the thread that calls ``run``.
+        sinks: Each fed from its own thread through a drop-oldest queue of ``sink_queue`` items.
+        stop: Called with each finished item; True ends the run (e.g. the session is over).
+        deadline_s: Longest run, s, measured from ``run``; the run then ends with ``ended_by="deadline"``.
+        max_age_s: Frames older than this (since serial arrival) when taken are skipped and counted;
+            ``None`` processes every frame (recording).
+        sink_queue: Items a sink may fall behind before its oldest are dropped.
+    """
+
+    def __init__(
+        self,
+        stages: Sequence[Stage],
+        sinks: Sequence[Sink] = (),
+        *,
+        stop: Callable[[LiveFrame], bool] | None = None,
+        deadline_s: float | None = None,
+        max_age_s: float | None = None,
+        sink_queue: int = DEFAULT_SINK_QUEUE,
+    ) -> None:
+        if deadline_s is not None and not deadline_s > 0:
+            raise ValueError(f"Pipeline: deadline_s must be > 0, got {deadline_s}")
+        self.stages = list(stages)
+        self.sinks = list(sinks)
+        self.stop = stop
+        self.deadline_s = deadline_s
+        self.max_age_ns = None if max_age_s is None else int(max_age_s * 1e9)
+        self.sink_queue = sink_queue
+
+    def run(self, frames: Iterable[GloveFrame]) -> PipelineReport:
+        """Run until the frames end, ``stop`` says so, the deadline passes or the source goes idle.
+
+        Sinks are drained and closed in every case; any other error is re-raised after that.
+        """
+        report = PipelineReport(stages=[StageStats(s.name) for s in self.stages])
+        threads = [_SinkThread(sink, self.sink_queue) for sink in self.sinks]
+        latencies: list[int] = []
+        start = time.monotonic()
+        end = None if self.deadline_s is None else start + self.deadline_s
+        last: GloveFrame | None = None
+        try:
+            for frame in frames:
+                report.frames_in += 1
+                if last is not None:
+                    if frame.frame_time_ns <= last.frame_time_ns:
+                        report.time_reversals += 1
+                    report.gap_frames += max(0, frame.seq - last.seq - 1)
+                last = frame
+                item: LiveFrame | None = LiveFrame(frame, arrival_time_ns(frame))
+                if self.max_age_ns is not None and time.monotonic_ns() - item.arrival_ns > self.max_age_ns:
+                    report.too_old += 1
+                    continue
+                for stage, stats in zip(self.stages, report.stages):
+                    w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                    item = stage.step(item)
+                    stats.cpu_ns += time.thread_time_ns() - c0
+                    wall = time.perf_counter_ns() - w0
+                    stats.wall_ns += wall
+                    stats.recent_wall_ns.append(wall)
+                    stats.items += 1
+                    if item is None:
+                        break
+                if item is not None:
+                    item.done_ns = time.monotonic_ns()
+                    latencies.append(item.latency_ns)
+                    report.frames_out += 1
+                    for t in threads:
+                        t.queue.put(item)
+                    if self.stop is not None and self.stop(item):
+                        report.ended_by = "stop"
+                        break
+                if end is not None and time.monotonic() > end:
+                    report.ended_by = "deadline"
+                    break
+        except SourceIdleError as exc:
+            report.ended_by = "idle"
+            report.idle_error = str(exc)
+        finally:
+            self._close(threads, report)
+            report.latency_ns = np.array(latencies, dtype=np.int64)
+            report.wall_s = time.monotonic() - start
+        return report
+
+    @staticmethod
+    def _close(threads: list[_SinkThread], report: PipelineReport) -> None:
+        for t in threads:
+            t.queue.close()
+        deadline = time.monotonic() + SINK_CLOSE_S
+        for t in threads:
+            t.thread.join(max(0.0, deadline - time.monotonic()))
+            report.sink_dropped[t.name] = t.queue.dropped
+            if t.thread.is_alive():
+                report.sink_errors[t.name] = f"still writing after {SINK_CLOSE_S:g} s; closed anyway"
+            try:
+                t.sink.close()
+            except Exception as exc:
+                t.error = t.error or exc
+            if t.error is not None:
+                report.sink_errors[t.name] = f"{type(t.error).__name__}: {t.error}"
