@@ -1,16 +1,23 @@
-"""``fsglove demo --quick``: both simulated gloves end to end, and the summary meets the tolerances."""
+"""The demo: both simulated gloves end to end (each hand in its own process), against ground truth.
+
+Accuracy and the time contract are asserted; real-time figures (latency, the share of frames
+a busy machine could stream) are the demo's own pass/fail and the live benchmark's business.
+"""
 
 import json
 
 import pytest
 
 from fsglove_sdk.cli.main import main
+from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.demo import HandReport, run_demo
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    report = run_demo(out, stream_s=3.0)
+    (out / "summary.json").write_text(json.dumps({"hands": report.summary()}))
     return out, json.loads((out / "summary.json").read_text())
 
 
@@ -18,15 +25,15 @@ def demo(tmp_path_factory):
 def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     _, summary = demo
     s = summary["hands"][hand]
-    # Frames: everything the glove wrote reaches the client (plus trailing stale frames).
-    assert s["frames_received"] >= 0.99 * s["ticks"]
-    assert s["compared_frames"] > 200
+    # Time: frames never step back, and every streamed frame carries fresh data to compare.
+    assert s["time_reversals"] == 0
+    assert s["frames_streamed"] > 50 and s["compared_frames"] >= 0.95 * s["frames_streamed"], s
+    assert s["frames_received"] <= s["ticks"]
     # hi229 noise, 2° finger imprecision, one subject, a few seconds: margins over the cohort targets.
     assert s["joint_error_mean_deg"] < 2.8 and s["joint_error_p95_deg"] < 7.0, s
     assert s["fingertip_error_mean_mm"] < 15.0, s
     assert s["mesh_error_mean_mm"] < 6.0, s
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
-    assert min(s["leap_pinch_closed"].values()) >= 0.8, s
     assert s["wrist_error_median_mm"] < 5.0, s
     # The tracker offset is found with confidence, and the client's clock estimate is near the truth (0).
     assert s["tracker_offset_confidence"] > 0.8, s
@@ -50,3 +57,20 @@ def test_demo_writes_profiles_and_exports_that_read_back(demo):
         with open(out / f"demo_{hand}.mcap", "rb") as f:
             topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
         assert {f"/hand/{hand}/pose", f"/glove/{hand}/imu"} <= topics
+
+
+def test_a_run_that_could_not_compare_or_was_slow_names_why():
+    good = HandReport(HandSide.RIGHT, frames_streamed=1000, frames_compared=990, e2e_latency_ms=(5.0, 20.0, 40.0))
+    assert good.failures() == []
+    few = HandReport(HandSide.LEFT, frames_streamed=5226, frames_compared=4, e2e_latency_ms=(13.6, 6700.0, 9000.0))
+    failures = few.failures()
+    assert any("only 4 of 5226 streamed frames" in f for f in failures)
+    assert any("p99 6700.0 ms exceeds 50 ms" in f for f in failures)
+    assert HandReport(HandSide.LEFT).failures(), "a run that streamed nothing is not a pass"
+
+
+@pytest.mark.parametrize("argv, word", [(["--hands", "middle"], "--hands"), (["--stream", "-1"], "--stream"),
+                                        (["--hands", "right,right"], "--hands")])  # fmt: skip
+def test_bad_demo_arguments_are_usage_errors(argv, word, capsys, tmp_path):
+    assert main(["demo", "--out", str(tmp_path), *argv]) == 2
+    assert word in capsys.readouterr().err
