@@ -107,3 +107,23 @@ class FrameQueue(Generic[T]):
             if item is None:
                 raise SourceIdleError(f"{self.name}: nothing received for {self.idle_timeout_s:g} s")
             yield item
+
+
+def read_in_background(items: Iterable[T], maxlen: int, name: str) -> FrameQueue[T]:
+    """A queue filled from ``items`` by a daemon thread: the caller can wait on it with its own deadline.
+
+    The queue closes when ``items`` ends, with the error that ended it, if any.
+    """
+    q: FrameQueue[T] = FrameQueue(maxlen, name=name)
+
+    def pump() -> None:
+        try:
+            for item in items:
+                q.put(item)
+        except BaseException as exc:  # handed to the consumer through the queue
+            q.close(exc)
+        finally:
+            q.close()
+
+    threading.Thread(target=pump, name=f"fsglove-read-{name}", daemon=True).start()
+    return q

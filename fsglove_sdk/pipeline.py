@@ -199,10 +199,15 @@ class PipelineReport:
         return float(np.percentile(self.latency_ns, q)) / 1e6 if self.latency_ns.size else float("nan")
 
 
+def sink_name(sink: Sink) -> str:
+    """A sink's ``name``, else its (exporter's) class name."""
+    return getattr(sink, "name", None) or type(getattr(sink, "exporter", sink)).__name__
+
+
 class _SinkThread:
-    def __init__(self, sink: Sink, maxlen: int) -> None:
+    def __init__(self, sink: Sink, name: str, maxlen: int) -> None:
         self.sink = sink
-        self.name = getattr(sink, "name", None) or type(getattr(sink, "exporter", sink)).__name__
+        self.name = name
         self.queue: FrameQueue[LiveFrame] = FrameQueue(maxlen, name=f"sink {self.name}")
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, name=f"fsglove-sink-{self.name}", daemon=True)
@@ -225,6 +230,7 @@ class Pipeline:
         stages: Applied in order to each frame, in the thread that calls ``run``.
         sinks: Each fed from its own thread through a drop-oldest queue of ``sink_queue`` items.
         stop: Called with each finished item; True ends the run (e.g. the session is over).
+        max_frames: End the run (``ended_by="stop"``) after this many frames passed every stage.
         deadline_s: Longest run, s, measured from ``run``; the run then ends with ``ended_by="deadline"``.
         max_age_s: Frames older than this (since serial arrival) when taken are skipped and counted;
             ``None`` processes every frame (recording).
@@ -237,6 +243,7 @@ class Pipeline:
         sinks: Sequence[Sink] = (),
         *,
         stop: Callable[[LiveFrame], bool] | None = None,
+        max_frames: int | None = None,
         deadline_s: float | None = None,
         max_age_s: float | None = None,
         sink_queue: int = DEFAULT_SINK_QUEUE,
@@ -246,6 +253,7 @@ class Pipeline:
         self.stages = list(stages)
         self.sinks = list(sinks)
         self.stop = stop
+        self.max_frames = max_frames
         self.deadline_s = deadline_s
         self.max_age_ns = None if max_age_s is None else int(max_age_s * 1e9)
         self.sink_queue = sink_queue
@@ -256,7 +264,12 @@ class Pipeline:
         Sinks are drained and closed in every case; any other error is re-raised after that.
         """
         report = PipelineReport(stages=[StageStats(s.name) for s in self.stages])
-        threads = [_SinkThread(sink, self.sink_queue) for sink in self.sinks]
+        names, seen = [], {}
+        for sink in self.sinks:
+            base = sink_name(sink)
+            seen[base] = seen.get(base, 0) + 1
+            names.append(base if seen[base] == 1 else f"{base}#{seen[base]}")
+        threads = [_SinkThread(sink, name, self.sink_queue) for sink, name in zip(self.sinks, names)]
         latencies: list[int] = []
         start = time.monotonic()
         end = None if self.deadline_s is None else start + self.deadline_s
@@ -289,7 +302,7 @@ class Pipeline:
                     report.frames_out += 1
                     for t in threads:
                         t.queue.put(item)
-                    if self.stop is not None and self.stop(item):
+                    if (self.stop is not None and self.stop(item)) or report.frames_out == self.max_frames:
                         report.ended_by = "stop"
                         break
                 if end is not None and time.monotonic() > end:

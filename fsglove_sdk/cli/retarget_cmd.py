@@ -84,11 +84,13 @@ def _offline(args: argparse.Namespace, retargeter, CliError) -> int:
 
 
 def _live(args: argparse.Namespace, retargeter, CliError) -> int:
-    from fsglove_retarget.outputs import UdpJointSender, parse_address, result_message
+    from fsglove_retarget.outputs import UdpJointSender, parse_address
 
     from fsglove_sdk.calibration.profile import load_profile
+    from fsglove_sdk.cli.main import CommandFailed
     from fsglove_sdk.hand import load_hand_model
     from fsglove_sdk.hand_stream import HandTracker
+    from fsglove_sdk.pipeline import HandStage, Pipeline, RetargetStage
     from fsglove_sdk.sources import open_source
 
     if not args.profile:
@@ -98,26 +100,50 @@ def _live(args: argparse.Namespace, retargeter, CliError) -> int:
         address = parse_address(args.udp) if args.udp else None
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    tracker = HandTracker(profile, load_hand_model(profile.hand))
-    sender = UdpJointSender(*address, retargeter.config.name) if address else None
-    n = 0
-    try:
-        with open_source(args.source) as source:
-            for hand_frame in tracker.stream(source.frames()):
-                result = retargeter.step(hand_frame)
-                if sender is not None:
-                    sender.send(result)
-                else:
-                    import json
-
-                    print(json.dumps(result_message(result, retargeter.config.name)))
-                n += 1
-                if args.frames and n >= args.frames:
-                    break
-    finally:
-        if sender is not None:
-            sender.close()
+    sender = UdpJointSender(*address, retargeter.config.name) if address else _JsonLinesSink(retargeter.config.name)
+    pipeline = Pipeline([HandStage(HandTracker(profile, load_hand_model(profile.hand))), RetargetStage(retargeter)],
+                        [_ResultSink(sender)], max_frames=args.frames or None, max_age_s=LIVE_MAX_AGE_S)  # fmt: skip
+    with open_source(args.source) as source:
+        report = pipeline.run(source.frames())
+    if report.ended_by == "idle":
+        raise CommandFailed(report.idle_error)
     return 0
+
+
+LIVE_MAX_AGE_S = 0.1
+"""Live retargeting skips frames already this old when taken: a robot follows the newest pose."""
+
+
+class _ResultSink:
+    """Sends each retargeting result (UDP datagram or JSON line)."""
+
+    name = "output"
+
+    def __init__(self, sender) -> None:
+        self.sender = sender
+
+    def write(self, item) -> None:
+        self.sender.send(item.robot)
+
+    def close(self) -> None:
+        self.sender.close()
+
+
+class _JsonLinesSink:
+    """Retargeting results as JSON lines on stdout."""
+
+    def __init__(self, robot: str) -> None:
+        self.robot = robot
+
+    def send(self, result) -> None:
+        import json
+
+        from fsglove_retarget.outputs import result_message
+
+        print(json.dumps(result_message(result, self.robot)), flush=True)
+
+    def close(self) -> None:
+        """Nothing to release."""
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,157 @@
+"""The live pipeline: stages in order, sinks behind drop-oldest queues, every ending closes the sinks."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from fsglove_sdk.frame_queue import FrameQueue
+from fsglove_sdk.pipeline import LiveFrame, Pipeline, arrival_time_ns
+from transport_fixtures import make_frame
+
+
+def frames(n: int, start_seq: int = 0, t0: int | None = None, period: int = 10_000_000):
+    t0 = time.monotonic_ns() if t0 is None else t0
+    return [make_frame(start_seq + i, t0 + i * period) for i in range(n)]
+
+
+class Tag:
+    """A stage that records the order it saw frames in and tags them."""
+
+    def __init__(self, name: str, log: list) -> None:
+        self.name = name
+        self.log = log
+
+    def step(self, item: LiveFrame) -> LiveFrame:
+        self.log.append((self.name, item.glove.seq))
+        item.hand = (item.hand or ()) + (self.name,)
+        return item
+
+
+class ListSink:
+    def __init__(self, delay_s: float = 0.0, gate: threading.Event | None = None) -> None:
+        self.items: list[LiveFrame] = []
+        self.closed = 0
+        self.delay_s = delay_s
+        self.gate = gate
+
+    def write(self, item: LiveFrame) -> None:
+        if self.gate is not None:
+            self.gate.wait(5.0)
+        time.sleep(self.delay_s)
+        self.items.append(item)
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+def test_stages_run_in_order_and_every_sink_gets_every_frame():
+    log: list = []
+    a, b = ListSink(), ListSink()
+    report = Pipeline([Tag("one", log), Tag("two", log)], [a, b]).run(frames(20))
+    assert log[:2] == [("one", 0), ("two", 0)] and len(log) == 40
+    for sink in (a, b):
+        assert [i.glove.seq for i in sink.items] == list(range(20)) and sink.closed == 1
+        assert all(i.hand == ("one", "two") for i in sink.items)
+    assert report.frames_in == report.frames_out == 20 and report.ended_by == "end"
+    assert [s.items for s in report.stages] == [20, 20] and report.latency_ns.size == 20
+
+
+def test_a_stuck_sink_drops_its_oldest_without_holding_back_the_stages_or_the_other_sink():
+    gate = threading.Event()
+    stuck, fast = ListSink(gate=gate), ListSink()
+
+    def release_at_the_last_frame(item: LiveFrame) -> bool:
+        if item.glove.seq == 99:
+            gate.set()  # every frame has passed the stages while the stuck sink held its first one
+        return False
+
+    report = Pipeline([], [stuck, fast], sink_queue=5, stop=release_at_the_last_frame).run(frames(100))
+    assert report.frames_out == 100  # the stages never waited for the stuck sink
+    assert set(report.sink_dropped) == {"ListSink", "ListSink#2"}
+    # Each sink got or counted every frame; the stuck one kept the one in hand and the 5 newest.
+    for sink, name in ((stuck, "ListSink"), (fast, "ListSink#2")):
+        assert len(sink.items) + report.sink_dropped[name] == 100
+    assert len(stuck.items) <= 6 and stuck.items[-1].glove.seq == 99
+
+
+def test_a_failing_sink_is_reported_and_the_others_carry_on():
+    class Broken(ListSink):
+        name = "broken"
+
+        def write(self, item):
+            raise OSError("disk full")
+
+    ok, broken = ListSink(), Broken()
+    report = Pipeline([], [broken, ok]).run(frames(10))
+    assert len(ok.items) == 10 and broken.closed == 1
+    assert report.sink_errors == {"broken": "OSError: disk full"}
+
+
+def test_a_failing_stage_closes_the_sinks_then_raises():
+    class Boom:
+        name = "boom"
+
+        def step(self, item):
+            if item.glove.seq == 3:
+                raise ValueError("frame 3 is bad")
+            return item
+
+    sink = ListSink()
+    with pytest.raises(ValueError, match="frame 3"):
+        Pipeline([Boom()], [sink]).run(frames(10))
+    assert sink.closed == 1 and [i.glove.seq for i in sink.items] == [0, 1, 2]
+
+
+def test_ctrl_c_closes_the_sinks():
+    def interrupted():
+        yield from frames(5)
+        raise KeyboardInterrupt
+
+    sink = ListSink()
+    with pytest.raises(KeyboardInterrupt):
+        Pipeline([], [sink]).run(interrupted())
+    assert sink.closed == 1 and len(sink.items) == 5
+
+
+def test_endings_stop_max_frames_deadline_and_idle():
+    assert Pipeline([], stop=lambda item: item.glove.seq == 4).run(frames(10)).frames_out == 5
+    report = Pipeline([], max_frames=3).run(frames(10))
+    assert (report.frames_out, report.ended_by) == (3, "stop")
+
+    def endless():
+        seq = 0
+        while True:
+            yield make_frame(seq, time.monotonic_ns())
+            seq += 1
+            time.sleep(0.001)
+
+    report = Pipeline([], deadline_s=0.2).run(endless())
+    assert report.ended_by == "deadline" and report.wall_s < 5.0
+
+    silent: FrameQueue = FrameQueue(4, idle_timeout_s=0.1, name="grpc://pi:50051")
+    silent.put(make_frame(0, time.monotonic_ns()))
+    sink = ListSink()
+    report = Pipeline([], [sink]).run(silent)
+    assert report.ended_by == "idle" and "grpc://pi:50051" in report.idle_error
+    assert report.frames_out == 1 and sink.closed == 1
+
+
+def test_time_reversals_gaps_and_too_old_frames_are_counted():
+    now = time.monotonic_ns()
+    stream = frames(5, 0, now) + frames(5, 8, now + 80_000_000) + [make_frame(13, now + 60_000_000)]
+    report = Pipeline([]).run(stream)
+    assert report.gap_frames == 3  # seq 5, 6, 7
+    assert report.time_reversals == 1  # seq 13 is stamped before seq 12
+
+    old = frames(3, 0, now - 1_000_000_000)
+    report = Pipeline([], max_age_s=0.1).run(old + frames(2, 3))
+    assert report.too_old == 3 and report.frames_out == 2
+
+
+def test_arrival_is_the_earliest_fresh_sample():
+    frame = make_frame(0, 5_000_000_000)
+    frame.samples[3].host_time_ns = 4_990_000_000
+    assert arrival_time_ns(frame) == 4_990_000_000  # IMU 15 is older but stale: not an arrival
