@@ -95,6 +95,7 @@ class HandReport:
         frames_received: Glove frames the gRPC client delivered.
         gaps: Sequence gaps the client reported.
         latency_ms: Serial arrival on the server → frame in the client: p50, p99, max.
+        stream_ticks: Glove ticks of the session after the calibration (what could be streamed).
         frames_streamed: Frames the live pipeline calibrated after the calibration.
         frames_compared: Of those, frames scored against ground truth.
         e2e_latency_ms: Serial arrival → calibrated, retargeted frame: p50, p99, max.
@@ -129,6 +130,7 @@ class HandReport:
     frames_received: int = 0
     gaps: int = 0
     latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    stream_ticks: int = 0
     frames_streamed: int = 0
     frames_compared: int = 0
     e2e_latency_ms: tuple[float, float, float] = (float("nan"),) * 3
@@ -217,6 +219,7 @@ class DemoReport:
                 "retarget_p99_ms": h.retarget_ms[1],
                 "betas": [float(b) for b in h.calibration.profile.betas] if h.calibration else [],
                 "true_betas": [float(b) for b in h.true_betas],
+                "stream_ticks": h.stream_ticks,
                 "frames_streamed": h.frames_streamed,
                 "compared_frames": h.frames_compared,
                 "compared_fraction": h.compared_fraction,
@@ -264,6 +267,7 @@ class _HandRun:
         self.motion, self.spans, performance = session_motion(self.model, self.betas, seed, stream_s)
         self.calibration_s = len(performance.motion) / 100.0
         self.session_s = len(self.motion) / 100.0
+        self.report.stream_ticks = len(self.motion) - len(performance.motion)
         self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion)
         self.true_hand = FastHand(self.model, self.betas)
         # The tracker's world and its mount on the hand: what the calibration must find.
