@@ -14,6 +14,8 @@ A config is a small TOML file (or the same keys as a dict)::
     human = "index"                  # the human finger that drives it
     tip_link = "index_tip"
     tip_offset = [0.0, 0.0, 0.0]     # m, in the tip link frame
+    pad = { start = [0.0, 0.03, 0.0], end = [0.0, 0.01, 0.0], radius = 0.01, normal = [-1.0, 0.0, 0.0] }
+                                     # optional contact capsule (tip link frame, m; end distal, normal palmar)
 
 Joints are named, never indexed: every library orders them its own way.
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -31,6 +34,7 @@ from typing import Any
 from fsglove_sdk.hand.model_data import FINGERS
 
 from fsglove_retarget import leap
+from fsglove_retarget.pads import LEAP_PADS, Pad
 
 
 class RobotConfigError(ValueError):
@@ -42,7 +46,8 @@ class FingerConfig:
     """One robot finger: its tip, the human finger that drives it, and a factor on its length ratio.
 
     ``scale_factor`` multiplies the robot/user finger length ratio, for robot fingers whose
-    chain has offsets that add length but no reach.
+    chain has offsets that add length but no reach. ``pad`` is the fingertip's contact
+    capsule in the tip link frame (pinch apertures are measured between pads).
     """
 
     name: str
@@ -50,6 +55,7 @@ class FingerConfig:
     tip_link: str
     tip_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     scale_factor: float = 1.0
+    pad: Pad | None = None
 
 
 @dataclass(frozen=True)
@@ -102,7 +108,22 @@ def _finger(name: str, raw: Any, where: str) -> FingerConfig:
     factor = raw.get("scale_factor", 1.0)
     if not isinstance(factor, (int, float)) or not 0.0 < factor < 10.0:
         raise RobotConfigError(f"{at}: scale_factor must be a number in (0, 10), got {factor!r}")
-    return FingerConfig(name, human, _require(raw, "tip_link", str, at), tuple(float(v) for v in offset), float(factor))
+    return FingerConfig(name, human, _require(raw, "tip_link", str, at), tuple(float(v) for v in offset), float(factor), _pad(raw.get("pad"), at))
+
+
+def _point(value: Any) -> bool:
+    return isinstance(value, (list, tuple)) and len(value) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+
+
+def _pad(raw: Any, at: str) -> Pad | None:
+    if raw is None:
+        return None
+    if not (isinstance(raw, Mapping) and all(_point(raw.get(k)) for k in ("start", "end", "normal")) and isinstance(raw.get("radius"), (int, float))):
+        raise RobotConfigError(f"{at}: pad must be a table with start, end, normal (three finite numbers each) and radius (m), got {raw!r}")
+    try:
+        return Pad(*(tuple(float(v) for v in raw[k]) for k in ("start", "end")), float(raw["radius"]), tuple(float(v) for v in raw["normal"]))
+    except ValueError as exc:
+        raise RobotConfigError(f"{at}: {exc}") from None
 
 
 def config_from_dict(raw: Mapping[str, Any], base_dir: str | os.PathLike[str] = ".", source: str = "<dict>") -> RobotHandConfig:
@@ -157,10 +178,18 @@ def load_robot_config(path: str | os.PathLike[str]) -> RobotHandConfig:
     return config_from_dict(raw, p.parent, str(p))
 
 
-def leap_config(side: str = "right", urdf: str | os.PathLike[str] | None = None) -> RobotHandConfig:
-    """The LEAP hand: the generated model, or ``urdf`` (e.g. the official one with meshes)."""
+def leap_config(side: str = "right", urdf: str | os.PathLike[str] | None = None, load_meshes: bool | None = None) -> RobotHandConfig:
+    """The LEAP hand: the generated model, or ``urdf`` (e.g. the official one).
+
+    ``load_meshes``: None loads the URDF's meshes only when every mesh file it names exists
+    (a URDF copied without its meshes still loads, with its primitive collision geometry);
+    True requires them (a missing file is an error naming it); False never loads them.
+    """
     path = Path(urdf) if urdf is not None else leap.write_leap_urdf(side)
-    fingers = tuple(FingerConfig(f, f, leap.TIP_LINKS[f], scale_factor=leap.SCALE_FACTOR.get(f, 1.0)) for f in ("thumb", "index", "middle", "ring"))
+    if load_meshes is None:
+        load_meshes = urdf is not None and _meshes_present(path)
+    fingers = tuple(FingerConfig(f, f, leap.TIP_LINKS[f], scale_factor=leap.SCALE_FACTOR.get(f, 1.0), pad=LEAP_PADS[f])
+                    for f in ("thumb", "index", "middle", "ring"))  # fmt: skip
     return RobotHandConfig(
         name=f"leap_{side}",
         urdf=path,
@@ -170,10 +199,25 @@ def leap_config(side: str = "right", urdf: str | os.PathLike[str] | None = None)
         hardware_joints=leap.HARDWARE_ORDER,
         hardware_offset=leap.HARDWARE_OFFSET_RAD,
         package_dirs=(path.parent,),
-        load_meshes=urdf is not None,
+        load_meshes=load_meshes,
         posture=tuple(leap.RELAXED_POSTURE.items()),
         source="builtin" if urdf is None else str(path),
     )
+
+
+def _meshes_present(urdf: Path) -> bool:
+    """True when every ``<mesh filename=...>`` of ``urdf`` resolves to an existing file."""
+    from fsglove_retarget.robot import resolve_filename
+
+    try:
+        text = urdf.read_text()
+    except OSError as exc:
+        raise RobotConfigError(f"{urdf}: cannot read URDF: {exc.strerror or exc}") from None
+    names = re.findall(r'<mesh[^>]*filename="([^"]+)"', text)
+    try:
+        return all(resolve_filename(n, urdf.parent, (urdf.parent,)).exists() for n in names)
+    except RobotConfigError:
+        return False
 
 
 BUILTIN_ROBOTS = ("leap_right", "leap_left")

@@ -3,8 +3,8 @@
 The facts — joint names "0".."15", origins, axes, limits and the fingertip
 offsets — are the LEAP hand's published kinematics (MIT licence). The geometry
 is the project's own: one cylinder per link spanning the link to its child
-joints or tip, and a box palm, enough for collision checks and a MuJoCo
-preview. Joint names and tip links match the official URDF, so the same robot
+joints (the distal links to where their pad begins: ``pads.LEAP_PADS``), and a
+box palm, enough for collision checks and a MuJoCo preview. Joint names and tip links match the official URDF, so the same robot
 config runs on the official model with meshes (``RobotHandConfig.urdf``).
 """
 
@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from fsglove_retarget.pads import LEAP_PADS
 
 HARDWARE_OFFSET_RAD = math.pi
 """LEAP motor angle = model joint angle + π."""
@@ -48,6 +50,8 @@ _FINGER_CHAIN = (
 """Per finger after the MCP flexion joint: the abduction joint, then PIP, DIP."""
 
 _MCP_FLEX_RANGE = (-0.314, 2.23)
+_DIP_XYZ = {"ring": (0.0, -0.03609, 0.0002)}
+"""The official URDF places the ring finger's DIP joint 10 µm closer than the others'."""
 _FINGER_SUFFIX = {"index": "", "middle": "_2", "ring": "_3"}
 _FINGER_FIRST_JOINT = {"index": 0, "middle": 4, "ring": 8}
 
@@ -103,17 +107,20 @@ def _check_side(side: str) -> str:
 
 
 def leap_joint_facts(side: str) -> list[JointFact]:
-    """Every joint of the ``side`` LEAP hand (revolute "0".."15" and the fixed base/tip joints)."""
+    """Every joint of the ``side`` LEAP hand (revolute "0".."15" and the fixed base/tip joints), official URDF order."""
     f = _SIDE_FACTS[_check_side(side)]
     palm = f["palm"]
     joints = [JointFact("base_joint", "fixed", "base", palm, f["base_xyz"], (0.0, -_H, 0.0))]
     for finger, suffix in _FINGER_SUFFIX.items():
         first = _FINGER_FIRST_JOINT[finger]
-        joints.append(JointFact(str(first + 1), "revolute", palm, f"mcp_joint{suffix}", f["mcp_xyz"][finger], (_H, _H, 0.0),
-                                lower=_MCP_FLEX_RANGE[0], upper=_MCP_FLEX_RANGE[1]))  # fmt: skip
-        for k, (_, parent, child, xyz, rpy, lo, hi) in enumerate(_FINGER_CHAIN):
-            name = str(first + (0 if k == 0 else k + 1))
-            joints.append(JointFact(name, "revolute", parent.format(s=suffix), child.format(s=suffix), xyz, rpy, lower=lo, upper=hi))
+        chain = [JointFact(str(first + (0 if k == 0 else k + 1)), "revolute", parent.format(s=suffix), child.format(s=suffix),
+                           _DIP_XYZ.get(finger, xyz) if role == "dip" else xyz, rpy, lower=lo, upper=hi)
+                 for k, (role, parent, child, xyz, rpy, lo, hi) in enumerate(_FINGER_CHAIN)]  # fmt: skip
+        flexion = JointFact(str(first + 1), "revolute", palm, f"mcp_joint{suffix}", f["mcp_xyz"][finger], (_H, _H, 0.0),
+                            lower=_MCP_FLEX_RANGE[0], upper=_MCP_FLEX_RANGE[1])  # fmt: skip
+        # Document order of the official URDF ("0", "1", "2", "3" per finger): yourdfpy keeps it, so
+        # ``RetargetResult.positions`` has the same order on the generated and the official model.
+        joints += [chain[0], flexion, *chain[1:]]
     (t12_xyz, t12_rpy, t12_lo, t12_hi), (t13_xyz, t13_rpy, t13_lo, t13_hi) = f["thumb"]
     base = f["thumb_base"]
     joints += [
@@ -168,8 +175,13 @@ def leap_urdf(side: str) -> str:
     joints = leap_joint_facts(side)
     links = ["base"] + [j.child for j in joints]
     children: dict[str, list[np.ndarray]] = {name: [] for name in links}
+    pads = {TIP_LINKS[f]: pad for f, pad in LEAP_PADS.items()}
     for j in joints:
-        children[j.parent].append(np.asarray(j.xyz, dtype=float))
+        end = np.asarray(j.xyz, dtype=float)
+        if j.child in pads:
+            # The distal link's cylinder stops where the pad capsule (added by the robot config) begins.
+            end = end + np.asarray(pads[j.child].start)
+        children[j.parent].append(end)
     palm = palm_link(side)
     out = ['<?xml version="1.0"?>', f'<robot name="leap_{side}">']
     for name in links:

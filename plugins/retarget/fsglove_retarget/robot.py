@@ -8,7 +8,7 @@ equality constraints. Joints keep their URDF names; all lookups are by name.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -21,6 +21,12 @@ from fsglove_retarget.config import RobotConfigError, RobotHandConfig
 
 TIP_SITE = "{}_tip"
 """MuJoCo site name of each robot finger's tip."""
+
+PAD_GEOM = "{}_pad"
+"""MuJoCo capsule geom name of each robot finger's pad (fingers whose config has a ``pad``)."""
+
+PAD_GROUP = 4
+"""MuJoCo geom group of the pads (drawn apart from the links' collision geometry, group 3)."""
 
 
 def resolve_filename(filename: str, urdf_dir: Path, package_dirs: tuple[Path, ...]) -> Path:
@@ -51,6 +57,7 @@ class RobotHand:
         qpos_index: ``(J,)`` qpos address of each of ``joint_names``.
         lower, upper: ``(J,)`` joint limits, rad (or m).
         tip_sites: Robot finger name → MuJoCo site id of its tip.
+        pad_geoms: Robot finger name → MuJoCo capsule geom id of its pad (fingers with a pad).
     """
 
     config: RobotHandConfig
@@ -61,6 +68,7 @@ class RobotHand:
     lower: np.ndarray
     upper: np.ndarray
     tip_sites: dict[str, int]
+    pad_geoms: dict[str, int] = field(default_factory=dict)
 
     @property
     def neutral(self) -> np.ndarray:
@@ -181,6 +189,11 @@ def build_spec(config: RobotHandConfig) -> tuple[mujoco.MjSpec, yourdfpy.URDF]:
         _add_geometry(spec, body, link, config, urdf_dir)
         for f in tips.get(link_name, []):
             body.add_site(name=TIP_SITE.format(f.name), pos=f.tip_offset, size=[0.004, 0.0, 0.0], rgba=[1.0, 0.3, 0.2, 1.0])
+            if f.pad is not None:
+                # Massless: the pad is where contact happens, its mass is already in the link's inertial.
+                body.add_geom(name=PAD_GEOM.format(f.name), type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[f.pad.radius, 0.0, 0.0],
+                              fromto=[*f.pad.start, *f.pad.end], group=PAD_GROUP, contype=1, conaffinity=1, density=0.0,
+                              rgba=[0.95, 0.95, 0.9, 1.0])  # fmt: skip
         for child in children.get(link_name, []):
             add(child.child, body, child)
 
@@ -215,7 +228,8 @@ def load_robot(config: RobotHandConfig) -> RobotHand:
     lower = np.where(limited, [model.jnt_range[j.id][0] for j in jnt], -np.pi)
     upper = np.where(limited, [model.jnt_range[j.id][1] for j in jnt], np.pi)
     sites = {f.name: int(model.site(TIP_SITE.format(f.name)).id) for f in config.fingers}
-    return RobotHand(config, model, names, mimic, qpos_index, np.asarray(lower, float), np.asarray(upper, float), sites)
+    pads = {f.name: int(model.geom(PAD_GEOM.format(f.name)).id) for f in config.fingers if f.pad is not None}
+    return RobotHand(config, model, names, mimic, qpos_index, np.asarray(lower, float), np.asarray(upper, float), sites, pads)
 
 
 def tip_positions(hand: RobotHand, named: np.ndarray, data: mujoco.MjData | None = None) -> dict[str, np.ndarray]:
@@ -224,6 +238,15 @@ def tip_positions(hand: RobotHand, named: np.ndarray, data: mujoco.MjData | None
     data.qpos[:] = hand.qpos_from_named(named)
     mujoco.mj_kinematics(hand.model, data)
     return {name: data.site_xpos[sid].copy() for name, sid in hand.tip_sites.items()}
+
+
+def pad_segments(hand: RobotHand, data: mujoco.MjData) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """Finger → pad capsule ``(start (3,), end (3,), radius)`` in the world frame, m, from ``data``'s kinematics."""
+    out = {}
+    for name, g in hand.pad_geoms.items():
+        half = hand.model.geom_size[g, 1] * data.geom_xmat[g].reshape(3, 3)[:, 2]
+        out[name] = (data.geom_xpos[g] - half, data.geom_xpos[g] + half, float(hand.model.geom_size[g, 0]))
+    return out
 
 
 def palm_pose(hand: RobotHand) -> tuple[np.ndarray, np.ndarray]:
