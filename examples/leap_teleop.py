@@ -4,8 +4,8 @@ The simulated user calibrates, moves freely, then pinches thumb to index, middle
 Their glove frames are calibrated into MANO hand frames, the ``mink`` retargeter (found
 through the plugin registry) turns each into LEAP joint positions, and those drive the
 position servos of a MuJoCo LEAP hand stepped at 500 Hz. During each held pinch it reports
-the commanded thumb–finger tip distance, the MuJoCo tip-site distance (the fingertip pads stop
-each other, so the sites stay a pad's thickness apart) and whether the pads touch.
+the commanded thumb–finger pad gap (surface to surface, from FK of the commanded joints), the
+pad gap in the simulation and whether the pads touch there.
 
 Run: ``python examples/leap_teleop.py`` (needs the fsglove-retarget plugin).
 """
@@ -69,11 +69,11 @@ def pad_contact_m(model: mujoco.MjModel, data: mujoco.MjData, site_a: int, site_
 def main(seed: int = 3, free_s: float = 2.0) -> dict[str, dict[str, float]]:
     """Run the whole chain; returns finger → medians over its held pinch.
 
-    Keys: ``commanded_m`` (thumb–finger tip distance of the retargeted joint positions),
-    ``mujoco_m`` (tip-site distance in the simulation) and ``contact`` (fraction of frames the
-    two fingertip pads touch in MuJoCo).
+    Keys: ``commanded_m`` (thumb–finger pad gap of the retargeted joint positions, negative:
+    interpenetrating), ``mujoco_m`` (the pad gap in the simulation) and ``contact`` (fraction of
+    frames the two fingertip pads touch in MuJoCo).
     """
-    from fsglove_retarget.robot import tip_positions
+    from fsglove_retarget.metrics import commanded_kinematics
 
     model = load_hand_model("right")
     motion, spans, _ = session_motion(model, subject_betas(seed), seed, free_s)
@@ -89,6 +89,7 @@ def main(seed: int = 3, free_s: float = 2.0) -> dict[str, dict[str, float]]:
     retargeter = load("fsglove.retargeters", "mink")("leap_right", model)
     sim_model, data, actuator = leap_simulation(retargeter)
     tip_site = {f: sim_model.site(f"{f}_tip").id for f in ("thumb", *PINCHES)}
+    pad = {f: sim_model.geom(f"{f}_pad").id for f in ("thumb", *PINCHES)}
     print(f"retargeter {retargeter.name!r} → MuJoCo LEAP ({sim_model.nu} position servos, {SUBSTEPS} steps a frame)")
 
     held = {f: spans[f"heldout_pinch_{f}"] for f in PINCHES}
@@ -101,16 +102,15 @@ def main(seed: int = 3, free_s: float = 2.0) -> dict[str, dict[str, float]]:
             mujoco.mj_step(sim_model, data)
         for f, (a, b) in held.items():
             if a + 30 <= i < b:  # settled into the hold
-                commanded = tip_positions(retargeter.hand, q)
-                sim = data.site_xpos
+                commanded = commanded_kinematics(retargeter.hand, q[None], PINCHES)["pad_gap"][0, PINCHES.index(f)]
+                sim_gap = mujoco.mj_geomDistance(sim_model, data, pad["thumb"], pad[f], 0.1, None)
                 touching = pad_contact_m(sim_model, data, tip_site["thumb"], tip_site[f]) is not None
-                seen[f].append((float(np.linalg.norm(commanded["thumb"] - commanded[f])),
-                                float(np.linalg.norm(sim[tip_site["thumb"]] - sim[tip_site[f]])), touching))  # fmt: skip
+                seen[f].append((float(commanded), float(sim_gap), touching))
     out = {}
     for f, rows in seen.items():
         commanded, sim, touching = (np.array(c) for c in zip(*rows))
         out[f] = {"commanded_m": float(np.median(commanded)), "mujoco_m": float(np.median(sim)), "contact": float(touching.mean())}
-        print(f"pinch thumb–{f:6s}: commanded tips {1e3 * out[f]['commanded_m']:4.1f} mm apart; MuJoCo tip sites "
+        print(f"pinch thumb–{f:6s}: commanded pad gap {1e3 * out[f]['commanded_m']:4.1f} mm; MuJoCo pad gap "
               f"{1e3 * out[f]['mujoco_m']:4.1f} mm, pads touching in {100 * out[f]['contact']:.0f} % of {len(rows)} frames")  # fmt: skip
     return out
 

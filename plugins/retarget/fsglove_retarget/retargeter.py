@@ -1,16 +1,21 @@
-"""Shape-aware, pinch-preserving fingertip retargeting with mink differential IK.
+"""Shape-aware, aperture-preserving fingertip retargeting with mink differential IK.
 
 Per frame: the calibrated hand's keypoints go into the wrist frame; each robot
 finger gets a target at its base plus the driving human finger's base→tip
 vector, turned into the robot palm frame and scaled by the robot/user finger
 length (from the user's own rest skeleton, not one global constant); long
-fingers are anchored so the user's flat hand lands on the robot's zero pose. When the
-human thumb pulp comes within ``pinch_release_m`` of a finger pulp, the robot
-thumb target is blended onto that finger's target and a ``RelativeFrameTask``
-pulls the two robot tips together (fully at ``pinch_full_m``), so a touching
-human pinch closes on the robot wherever the two tips can meet. mink then runs
-a few IK iterations (fingertip ``FrameTask``s, a ``PostureTask``,
-``ConfigurationLimit``), warm started from the previous frame.
+fingers are anchored so the user's flat hand lands on the robot's zero pose.
+
+Pinch aperture: the human thumb–finger pulp gap (surface to surface, from the
+user's pulp patches) sets the robot's thumb–finger *pad* gap (surface to
+surface, from the pad capsules of the robot config): ``aperture_scale`` × the
+human gap, so a touching human pinch brings the pads into contact and a 20 mm
+human aperture holds 20 mm on the robot. Under ``aperture_full_m`` a
+``PadApertureTask`` per finger holds that gap (fading out by ``aperture_release_m``)
+while the thumb's own tip target is mostly released; a ``PadContactLimit``
+keeps every pad pair from interpenetrating. mink then runs a few IK iterations
+(fingertip ``FrameTask``s, a ``PostureTask``, ``ConfigurationLimit``), warm
+started from the previous frame.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.model_data import FINGERS, HandModelData
 from fsglove_sdk.plugin_api import API_VERSION, Retargeter
 
+from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
 from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
 from fsglove_retarget.robot import TIP_SITE, RobotHand, chain_points, load_robot, palm_pose
 from fsglove_retarget.targets import (
@@ -35,12 +41,16 @@ from fsglove_retarget.targets import (
     MIRROR_X,
     HumanSkeleton,
     canonical_palm_frame,
+    distal_rotations,
     human_skeleton,
-    pulp_points,
+    pulp_gaps,
     scaled_targets,
     smoothstep_weight,
     wrist_frame_points,
 )
+
+PINCHED_M = 0.003
+"""A robot pad gap at or under this counts as a closed pinch (``RetargetDiagnostics.pinched``), m."""
 
 _DT = 1.0
 """mink integrates v·dt; the IK step is a displacement, so dt only scales v."""
@@ -54,14 +64,18 @@ class RetargetOptions:
         iterations: Most IK iterations per frame (warm started).
         converged_rad: Stop iterating once no joint moved more than this in an iteration, rad.
         position_cost: Fingertip position task cost (per metre of error).
-        pinch_cost: Cost of the thumb-to-finger tip task at full pinch (per metre).
-        pinch_release: Fraction of the pinching tips' own position cost dropped at full pinch.
+        aperture_cost: Cost of a thumb–finger pad gap task at full weight (per metre of gap error).
+        pinch_release: Fraction of the thumb tip's own position cost dropped at full aperture weight.
         posture_cost: Pull toward the neutral posture, per rad.
         damping: Levenberg–Marquardt damping of the QP.
         limit_gain: ``ConfigurationLimit`` gain in (0, 1].
         max_step_rad: Largest change of any joint per IK iteration, rad.
-        pinch_full_m: Thumb–finger pulp distance at or under which the robot tips are driven together, m.
-        pinch_release_m: Distance at or over which the pinch blend is off, m.
+        aperture_full_m: Human thumb–finger pulp gap at or under which the pad gap task has full weight, m.
+        aperture_release_m: Human gap at or over which it is off (smoothstep between), m.
+        aperture_scale: Robot pad gap per metre of human pulp gap (1: an object keeps its size).
+        contact_gain: Fraction of a pad pair's remaining gap one IK iteration may close (``PadContactLimit``).
+        finger_share: How much the long fingers move to close a pinch (0: the thumb alone, 1: both alike).
+        aperture_open_m: Pad gap from which the thumb alone sets the aperture, along its own direction, m.
         smoothing: Exponential filter on the output, 0 (off) to < 1 (weight of the previous output).
         max_reach: Targets farther from a finger's base than this × its length are pulled in.
         solver: QP solver for ``mink.solve_ik``.
@@ -70,14 +84,18 @@ class RetargetOptions:
     iterations: int = 2
     converged_rad: float = 1e-3
     position_cost: float = 1.0
-    pinch_cost: float = 10.0
+    aperture_cost: float = 3.0
     pinch_release: float = 0.97
     posture_cost: float = 2e-3
     damping: float = 1e-5
     limit_gain: float = 0.95
     max_step_rad: float = 0.12
-    pinch_full_m: float = 0.015
-    pinch_release_m: float = 0.035
+    aperture_full_m: float = 0.040
+    aperture_release_m: float = 0.060
+    aperture_scale: float = 1.0
+    contact_gain: float = 0.85
+    finger_share: float = 1.0
+    aperture_open_m: float = 0.03
     smoothing: float = 0.0
     max_reach: float = 1.2
     solver: str = "daqp"
@@ -85,8 +103,10 @@ class RetargetOptions:
     def __post_init__(self) -> None:
         if self.iterations < 1:
             raise ValueError(f"RetargetOptions.iterations must be ≥ 1, got {self.iterations}")
-        if not 0.0 < self.pinch_full_m < self.pinch_release_m:
-            raise ValueError(f"RetargetOptions: need 0 < pinch_full_m < pinch_release_m, got {self.pinch_full_m}, {self.pinch_release_m}")
+        if not 0.0 < self.aperture_full_m < self.aperture_release_m:
+            raise ValueError(f"RetargetOptions: need 0 < aperture_full_m < aperture_release_m, got {self.aperture_full_m}, {self.aperture_release_m}")
+        if not 0.0 < self.aperture_scale < 10.0 or not 0.0 < self.contact_gain <= 1.0:
+            raise ValueError(f"RetargetOptions: need 0 < aperture_scale < 10 and 0 < contact_gain ≤ 1, got {self.aperture_scale}, {self.contact_gain}")
         if not 0.0 <= self.smoothing < 1.0:
             raise ValueError(f"RetargetOptions.smoothing must be in [0, 1), got {self.smoothing}")
 
@@ -96,9 +116,10 @@ class RetargetDiagnostics:
     """What happened on one frame.
 
     Attributes:
-        tip_error_m: Robot finger → distance of its tip from its (pinch-blended) target, m.
-        pinch_weight: Robot finger (non-thumb) → pinch blend 0..1.
-        pinch_distance_m: Robot finger → human thumb–finger pulp distance, m.
+        tip_error_m: Robot finger → distance of its tip from its target, m.
+        pinch_weight: Robot finger (non-thumb) → weight 0..1 of its aperture (pad gap) task.
+        pinch_distance_m: Robot finger → human thumb–finger pulp gap (surface to surface), m.
+        pad_gap_m: Robot finger → commanded thumb–finger pad gap (negative: interpenetrating), m.
         limit_hits: Joints at (within 1 mrad of) a limit.
         valid_input: False when the frame held NaN/inf or had no usable keypoints (output held).
         solver_ok: False when the QP failed (output held).
@@ -112,11 +133,12 @@ class RetargetDiagnostics:
     valid_input: bool = True
     solver_ok: bool = True
     message: str = ""
+    pad_gap_m: dict[str, float] = field(default_factory=dict)
 
     @property
     def pinched(self) -> tuple[str, ...]:
-        """Robot fingers whose pinch blend is at least one half."""
-        return tuple(f for f, w in self.pinch_weight.items() if w >= 0.5)
+        """Robot fingers whose commanded pads are within ``PINCHED_M`` of the thumb's (a closed pinch)."""
+        return tuple(f for f, g in self.pad_gap_m.items() if g <= PINCHED_M)
 
 
 @dataclass(frozen=True)
@@ -212,13 +234,15 @@ class MinkRetargeter(Retargeter):
         self._limits = [mink.ConfigurationLimit(m, gain=self.options.limit_gain), mink.VelocityLimit(m, step)]
         self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else None
         self._task_list = list(self._tasks.values()) + [self._posture]
-        self._pinch_tasks = {}
-        if self._thumb is not None:
-            for f in self._long:
-                task = mink.RelativeFrameTask(TIP_SITE.format(self._thumb), "site", TIP_SITE.format(f.name), "site",
-                                              position_cost=0.0, orientation_cost=0.0)  # fmt: skip
-                task.set_target(mink.SE3.identity())
-                self._pinch_tasks[f.name] = task
+        # Aperture control needs pads on the thumb and the fingers it pinches; a hand without pads
+        # retargets tips only.
+        self._pinch_fingers = [f.name for f in self._long if f.name in self.hand.pad_geoms] if self._thumb in self.hand.pad_geoms else []
+        self._gap_tasks: dict[str, PadApertureTask] = {}
+        if self._pinch_fingers:
+            self._pairs = PadPairs(self.hand, self._thumb, self._pinch_fingers)
+            self._gap_tasks = {f: PadApertureTask(self._pairs, k, self.options.aperture_open_m, self.options.finger_share)
+                               for k, f in enumerate(self._pinch_fingers)}  # fmt: skip
+            self._limits.append(PadContactLimit(self._pairs, gain=self.options.contact_gain))
         self._quat = np.empty(4)
         self._costs: dict[int, float] = {}
         order = self.config.hardware_joints or self.hand.joint_names
@@ -286,10 +310,14 @@ class MinkRetargeter(Retargeter):
         return tuple(n for n, h in zip(self.hand.joint_names, hit) if h)
 
     def targets(self, frame: Any) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, float]]:
-        """Palm-frame tip targets (pinch-blended), pinch weights and pulp distances for a valid frame."""
+        """Palm-frame tip targets, aperture weights and human pulp gaps (m) for a valid frame.
+
+        The targets are the scaled human fingertips, pulled within reach; a finger's weight is 1
+        while its human gap is at or under ``aperture_full_m`` and 0 from ``aperture_release_m``.
+        """
         mapping = self._mapping(frame.hand, frame.betas)
         wrist_kp = wrist_frame_points(frame.keypoints, frame.world_q_wrist, frame.keypoints[0])
-        pulp = pulp_points(wrist_kp, frame.pose, mapping.skeleton)
+        human_gaps = pulp_gaps(wrist_kp, distal_rotations(frame.pose), mapping.skeleton, [f.human for f in self._long])
         if mapping.skeleton.mirrored:
             wrist_kp = wrist_kp * MIRROR_X
         pairs = [(f.name, f.human) for f in self.config.fingers]
@@ -300,21 +328,25 @@ class MinkRetargeter(Retargeter):
             n = float(np.linalg.norm(d))
             if n > reach:
                 targets[f.name] = self._geo.base[f.name] + d * (reach / n)
-        weights: dict[str, float] = {}
-        distances: dict[str, float] = {}
-        if self._thumb is not None:
-            thumb_pulp = pulp[FINGERS.index("thumb")]
-            thumb_target = targets[self._thumb]
-            pull = np.zeros(3)
-            total = 0.0
-            for f in self._long:
-                d = float(np.linalg.norm(pulp[FINGERS.index(f.human)] - thumb_pulp))
-                w = float(smoothstep_weight(d, self.options.pinch_full_m, self.options.pinch_release_m))
-                distances[f.name], weights[f.name] = d, w
-                pull += w * (targets[f.name] - thumb_target)
-                total += w
-            targets[self._thumb] = thumb_target + pull / max(1.0, total)
+        distances = {f.name: float(g) for f, g in zip(self._long, human_gaps)}
+        weights = {f: float(smoothstep_weight(distances[f], self.options.aperture_full_m, self.options.aperture_release_m))
+                   for f in self._pinch_fingers}  # fmt: skip
         return targets, weights, distances
+
+    def reference_targets(self, frame: Any) -> dict[str, np.ndarray]:
+        """The documented tip-error reference for one valid frame: robot finger → ``(3,)`` target, robot root frame, m.
+
+        Every long finger: its scaled human fingertip (``targets``). The thumb: its scaled
+        fingertip on frames where no aperture task is active (every human thumb–finger gap at or
+        over ``aperture_release_m``); NaN otherwise, where the thumb serves the apertures and is
+        scored by the pad gaps instead.
+        """
+        targets, weights, _ = self.targets(frame)
+        geo = self._geo
+        out = {name: geo.world_R_palm @ t + geo.world_p_palm for name, t in targets.items()}
+        if self._thumb is not None and max(weights.values(), default=0.0) > 0.0:
+            out[self._thumb] = np.full(3, np.nan)
+        return out
 
     def step(self, frame: Any) -> RetargetResult:
         """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged)."""
@@ -340,19 +372,15 @@ class MinkRetargeter(Retargeter):
             # translation part mixes in the rotation error) is the plain position error.
             mujoco.mju_mat2Quat(self._quat, data.site_xmat[self.hand.tip_sites[name]])
             task.set_target(mink.SE3(np.concatenate([self._quat, world_targets[name]])))
-            # A pinch hands the two tips over to the relative task: the robot's pinch point is
-            # wherever its tips can meet, not the scaled human one.
-            w = thumb_w if name == self._thumb else weights.get(name, 0.0)
+            # Within an aperture the thumb's place is set by the pad gaps: its own target only
+            # keeps it near the human's side of the pinch. The long fingers keep theirs.
+            w = thumb_w if name == self._thumb else 0.0
             self._set_cost(task, self.options.position_cost * (1.0 - self.options.pinch_release * w))
         tasks = list(self._task_list)
         for name, w in weights.items():
             if w > 0.0:
-                task = self._pinch_tasks[name]
-                thumb_R = data.site_xmat[self.hand.tip_sites[self._thumb]].reshape(3, 3)
-                finger_R = data.site_xmat[self.hand.tip_sites[name]].reshape(3, 3)
-                mujoco.mju_mat2Quat(self._quat, (finger_R.T @ thumb_R).ravel())
-                task.set_target(mink.SE3(np.concatenate([self._quat, np.zeros(3)])))
-                self._set_cost(task, self.options.pinch_cost * w)
+                task = self._gap_tasks[name]
+                task.set_gap(self._conf, self.options.aperture_scale * distances[name], self.options.aperture_cost * w)
                 tasks.append(task)
         ok = True
         try:
@@ -373,7 +401,12 @@ class MinkRetargeter(Retargeter):
         self._last = q
         self._last_targets = targets
         errors = {name: float(np.linalg.norm(data.site_xpos[sid] - world_targets[name])) for name, sid in self.hand.tip_sites.items()}
-        diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held")
+        pad_gaps = {}
+        if self._pinch_fingers:
+            self._pairs.update(self._conf)
+            pad_gaps = {f: float(g) for f, g in zip(self._pinch_fingers, self._pairs.gap)}
+        diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held",
+                                   pad_gaps)  # fmt: skip
         return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self._hardware(q), targets, diag)
 
     def _set_cost(self, task: "mink.FrameTask | mink.RelativeFrameTask", cost: float) -> None:

@@ -37,3 +37,26 @@ def hand_frames(model: HandModelData, betas: np.ndarray, poses: np.ndarray, wris
         t = int(times_ns[i]) if times_ns is not None else i * 10_000_000
         out.append(hand_frame(model, hand, betas, pose, wrist, t, i))
     return out
+
+
+def pinch_sweep(pinch: np.ndarray, open_pose: np.ndarray, close_frames: int = 60, hold_frames: int = 20) -> np.ndarray:
+    """``(2 · close_frames + hold_frames, 16, 3)`` poses: ``open_pose`` → ``pinch`` (linear in axis-angle), held, and back.
+
+    A slow sweep passes through every thumb–finger gap between the two poses.
+    """
+    s = np.linspace(0.0, 1.0, close_frames)[:, None, None]
+    closing = open_pose + s * (pinch - open_pose)
+    return np.concatenate([closing, np.repeat(pinch[None], hold_frames, 0), closing[::-1]])
+
+
+def true_pulp_gaps(model: HandModelData, betas: np.ndarray, poses: np.ndarray, fingers: tuple[str, ...]) -> np.ndarray:
+    """``(T, F)`` ground-truth thumb–finger pulp gaps, m: closest approach of the skinned pulp patches at ``(T, 16, 3)`` poses."""
+    from fsglove_sdk.metrics import pinch_distance
+
+    hand = FastHand(model, betas)
+    groups = model.vertex_groups
+    out = np.empty((len(poses), len(fingers)))
+    for i, pose in enumerate(np.asarray(poses, dtype=float)):
+        v, _, _ = hand.forward(pose)
+        out[i] = [pinch_distance(v, groups["pulp_thumb"], groups[f"pulp_{f}"]) for f in fingers]
+    return out

@@ -76,12 +76,14 @@ class HumanSkeleton:
         rest_keypoints: ``(21, 3)`` rest keypoints, wrist frame (x-mirrored when ``mirrored``), m.
         finger_length: Finger → summed bone length base→tip, m.
         pulp_offset: ``(5, 3)`` fingertip pulp centroid relative to the distal joint, distal link rest frame of the hand's own model, m (``FINGERS`` order).
+        pulp_vertices: Per finger (``FINGERS`` order) ``(V, 3)`` pulp patch vertices relative to the distal joint, same frame, m.
         mirrored: True when the skeleton was x-mirrored to match a robot of the other side.
     """
 
     rest_keypoints: np.ndarray
     finger_length: dict[str, float]
     pulp_offset: np.ndarray
+    pulp_vertices: tuple[np.ndarray, ...]
     mirrored: bool
 
 
@@ -91,13 +93,11 @@ def human_skeleton(model: HandModelData, betas: np.ndarray, mirror: bool = False
     _, joints, kp = hand.forward(np.zeros((16, 3)), with_vertices=False)
     rest = kp - joints[KP_WRIST]
     lengths = {f: float(np.linalg.norm(np.diff(rest[list(FINGER_KEYPOINTS[f])], axis=0), axis=1).sum()) for f in FINGERS}
-    pulp = np.empty((len(FINGERS), 3))
-    for i, f in enumerate(FINGERS):
-        centroid = hand.v_shaped[model.vertex_groups[f"pulp_{f}"]].mean(0)
-        pulp[i] = centroid - hand.joints_rest[FINGER_JOINTS[f][2]]
+    patches = tuple(hand.v_shaped[model.vertex_groups[f"pulp_{f}"]] - hand.joints_rest[FINGER_JOINTS[f][2]] for f in FINGERS)
+    pulp = np.array([p.mean(0) for p in patches])
     if mirror:
         rest = rest * MIRROR_X
-    return HumanSkeleton(rest, lengths, pulp, mirror)
+    return HumanSkeleton(rest, lengths, pulp, patches, mirror)
 
 
 def pulp_points(wrist_kp: np.ndarray, pose: np.ndarray, skeleton: HumanSkeleton) -> np.ndarray:
@@ -110,6 +110,30 @@ def pulp_points(wrist_kp: np.ndarray, pose: np.ndarray, skeleton: HumanSkeleton)
     v = np.einsum("nij,nj->ni", R[_MIDDLE], v)
     v = np.einsum("nij,nj->ni", R[_PROXIMAL], v)
     return wrist_kp[_DISTAL_KP] + v
+
+
+def distal_rotations(pose: np.ndarray) -> np.ndarray:
+    """``(5, 3, 3)`` distal link rotations in the wrist frame (``FINGERS`` order) from the ``(16, 3)`` pose."""
+    R = axis_angle_to_matrix(pose)
+    return R[_PROXIMAL] @ R[_MIDDLE] @ R[_DISTAL]
+
+
+def pulp_gaps(wrist_kp: np.ndarray, wrist_R_distal: np.ndarray, skeleton: HumanSkeleton, fingers: list[str]) -> np.ndarray:
+    """``(F,)`` closest approach of the thumb pulp patch to each of ``fingers``' patches, m (0 when they touch).
+
+    The patches move rigidly with their distal links (the pulp is far from any joint, where skinning
+    barely blends): ``wrist_kp (21, 3)`` wrist-frame keypoints, ``wrist_R_distal`` from ``distal_rotations``.
+    """
+    def patch(finger: str) -> np.ndarray:
+        i = FINGERS.index(finger)
+        return wrist_kp[_DISTAL_KP[i]] + skeleton.pulp_vertices[i] @ wrist_R_distal[i].T
+
+    thumb = patch("thumb")
+    out = np.empty(len(fingers))
+    for k, f in enumerate(fingers):
+        d = thumb[:, None, :] - patch(f)[None, :, :]
+        out[k] = np.sqrt(np.einsum("ijk,ijk->ij", d, d).min())
+    return out
 
 
 def scaled_targets(

@@ -15,9 +15,9 @@ def test_leap_teleop_example_closes_pinches_in_mujoco(capsys) -> None:
     assert "calibrated from" in out and "retargeter 'mink'" in out
     assert set(result) == {"index", "middle", "ring"}
     for finger, r in result.items():
-        # The retargeted joints bring the robot tips together…
-        assert r["commanded_m"] <= 0.010, (finger, r)
-        # …and in MuJoCo the fingertip pads meet and stay pressed; the tip sites sit inside the pads,
-        # so they stay about two pad half-thicknesses (here ≤ 20 mm) apart.
-        assert r["contact"] >= 0.9, (finger, r)
-        assert r["mujoco_m"] <= 0.020, (finger, r)
+        # The retargeted joints bring the robot pads into contact at their surfaces (median over the hold)…
+        assert -0.001 <= r["commanded_m"] <= 0.003, (finger, r)
+        # …and in MuJoCo the servos bring the pads together (≤ 3 mm apart). They may sink into each
+        # other there: the servos keep pushing and MuJoCo's contacts are soft (measured −10 … 1 mm);
+        # the commanded configuration above is what never interpenetrates.
+        assert r["mujoco_m"] <= 0.003, (finger, r)

@@ -7,12 +7,9 @@ import pytest
 
 from fsglove_sdk.hand import load_hand_model
 
+from fsglove_retarget.metrics import PINCH_SUCCESS_M, commanded_kinematics
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
-from fsglove_retarget.robot import tip_positions
-from fsglove_retarget.simulated import hand_frames
-
-PINCH_GAP_M = 0.010
-"""Issue 7: a human pinch gives a robot tip distance of at most 10 mm."""
+from fsglove_retarget.simulated import hand_frames, pinch_sweep, true_pulp_gaps
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +26,9 @@ def test_tips_follow_scaled_targets_where_reachable(leap_right: MinkRetargeter, 
     for frame in motion_frames:
         r = leap_right.step(frame)
         b = converged.step(frame)
-        for f in ("index", "middle", "ring", "thumb"):
-            if r.diagnostics.pinch_weight.get(f, 0.0) == 0.0 and max(r.diagnostics.pinch_weight.values()) == 0.0:
+        # Long fingers away from any pinch (the thumb serves the apertures, scored by the pad gaps).
+        for f in ("index", "middle", "ring"):
+            if r.diagnostics.pinch_distance_m[f] > leap_right.options.aperture_open_m + 0.01:
                 stream_err.append(r.diagnostics.tip_error_m[f])
                 best_err.append(b.diagnostics.tip_error_m[f])
         assert np.all(r.positions >= leap_right.hand.lower - 1e-9) and np.all(r.positions <= leap_right.hand.upper + 1e-9)
@@ -41,30 +39,30 @@ def test_tips_follow_scaled_targets_where_reachable(leap_right: MinkRetargeter, 
     assert np.median(stream_err[reachable]) < 0.0005
 
 
-def _robot_gap(rt: MinkRetargeter, positions: np.ndarray, finger: str) -> float:
-    tips = tip_positions(rt.hand, positions)
-    return float(np.linalg.norm(tips["thumb"] - tips[finger]))
-
-
 @pytest.mark.parametrize("finger", ["index", "middle", "ring"])
-def test_human_pinch_closes_robot_pinch_and_releases(leap_right: MinkRetargeter, right_model, subject_betas, pinch_poses, finger: str) -> None:
-    leap_right.reset()
+def test_pad_gap_follows_the_human_gap_and_never_interpenetrates(leap_right: MinkRetargeter, right_model, subject_betas, pinch_poses, finger: str) -> None:
+    # Issue 15: the old relative task drove the tips to coincide, so every human gap under 20 mm
+    # became an interpenetrating robot pinch (median pad gap −5.6 mm at 0–2 mm, −1.4 mm at 15–20 mm).
     pinch = pinch_poses[finger]
-    open_hand = np.zeros_like(pinch)
-    # Open → pinch over 20 frames (0.2 s), hold 10 frames, then release over 20 frames.
-    s = np.linspace(0.0, 1.0, 20)[:, None, None]
-    poses = np.concatenate([open_hand + s * (pinch - open_hand), np.repeat(pinch[None], 10, 0), pinch + s * (open_hand - pinch)])
+    poses = pinch_sweep(pinch, np.zeros_like(pinch))
+    fingers = ("index", "middle", "ring")
+    human = true_pulp_gaps(right_model, subject_betas, poses, fingers)[:, fingers.index(finger)]
+    leap_right.reset()
     results = [leap_right.step(f) for f in hand_frames(right_model, subject_betas, poses)]
-    held = results[29]
-    assert held.diagnostics.pinch_weight[finger] == 1.0
-    assert held.diagnostics.pinched == (finger,)
-    assert _robot_gap(leap_right, held.positions, finger) <= PINCH_GAP_M
-    released = results[-1]
-    assert released.diagnostics.pinch_weight[finger] == 0.0
-    assert _robot_gap(leap_right, released.positions, finger) > 0.03
-    weights = np.array([r.diagnostics.pinch_weight[finger] for r in results[29:]])
-    assert np.all(np.diff(weights) <= 1e-12), "release must be monotone (smooth blend, no chatter)"
-    steps = np.abs(np.diff([r.positions for r in results], axis=0)).max()
+    q = np.array([r.positions for r in results])
+    robot = commanded_kinematics(leap_right.hand, q, fingers)["pad_gap"][:, fingers.index(finger)]
+    held = slice(70, 80)
+    assert np.all(human[held] < 0.001)
+    assert np.all(robot[held] <= PINCH_SUCCESS_M), "a touching human pinch closes the robot pads"
+    assert np.all(robot[held] >= -0.001), "contact at the pad surfaces, not through them"
+    assert finger in results[75].diagnostics.pinched
+    # Robot gap grows with the human gap: no snapping to contact, no opening at contact.
+    band = (human > 0.012) & (human < 0.030)
+    assert band.sum() > 10 and np.median(robot[band]) > 0.004
+    rho = np.corrcoef(np.argsort(np.argsort(human)), np.argsort(np.argsort(robot)))[0, 1]
+    assert rho > 0.8, f"pad gap must rise with the human gap (rank correlation {rho:.2f})"
+    assert np.all(robot[-1:] > 0.03) and not results[-1].diagnostics.pinched
+    steps = np.abs(np.diff(q, axis=0)).max()
     assert steps < 0.5, "joint steps between 100 Hz frames stay bounded through pinch and release"
 
 
@@ -83,8 +81,8 @@ def test_left_hand_mirrors_right(right_model, subject_betas, motion_frames) -> N
         # In each hand's canonical palm frame the left targets are the right ones with the normal flipped.
         cr = right.canonical_targets(rr)
         cl = left.canonical_targets(rl)
-        pinching = max(rr.diagnostics.pinch_weight.values()) > 0.0  # a pinch blends in the robot's own layout
-        for f in ([] if pinching else cr):
+        # Targets are the scaled human tips on both sides (apertures act in the robot's own layout, on the IK).
+        for f in cr:
             diffs.append(np.linalg.norm(cr[f] - cl[f] * np.array([1.0, 1.0, -1.0])))
         assert rr.diagnostics.pinch_weight == pytest.approx(rl.diagnostics.pinch_weight, abs=1e-6)
         nr, nl = rr.named(), rl.named()
