@@ -1,16 +1,28 @@
-"""Retargeting benchmark: latency, fingertip error and pinch success on LEAP (right).
+"""Retargeting benchmark on LEAP (right): time and robot-side fidelity, every system on the same frames.
 
-Standard sequence: a 10 s simulated motion at 100 Hz (seed 5) of a random subject
-shape, plus six held pinches (thumb–index/middle/ring, two subjects). Methods, on
-the same inputs in the same run:
+Sequence (seed 5): one simulated subject, 8 s of free motion at 100 Hz, then a slow
+pinch sweep (open → thumb–finger pulp contact → held → open, 1.4 s) for each of
+index, middle and ring, twice each with different pinch postures.
 
-- ``mink``: this plugin (fingertip IK, pinch preservation);
+Systems, side by side in this one process:
+
+- ``mink``: this plugin (fingertip IK with aperture-preserving pinch);
 - ``joint-copy``: the original software's approach, human joint angles × gains;
-- ``dex-retargeting``: its vector optimiser, only when the package is installed.
+- ``dex-retargeting vector`` / ``dexpilot``: dex-retargeting's optimisers on the same
+  generated LEAP URDF and tip links, configured as its own ``leap_hand_right*.yml``
+  (scaling 1.6, low-pass α 0.2), and again with per-user scaling (robot wrist→tip over
+  this user's wrist→tip length). They see the keypoints in the robot base frame through
+  the same palm alignment as mink. Installed by the optional extra
+  ``fsglove-retarget[compare]``; when it cannot be imported its rows say why.
 
-Fingertip error is against the scaled human targets of the mink retargeter
-(non-pinch frames); pinch success is a robot thumb–finger tip distance ≤ 10 mm
-after 10 held frames. Run: ``python benchmarks/bench_retarget.py``.
+Time: wall and thread-CPU per frame (p50, p99) of the system's own per-frame call.
+Fidelity: ``fsglove_retarget.metrics.robot_metrics`` on each system's commanded joints
+(FK and MuJoCo contacts of the commanded configuration) against ground-truth human
+pulp gaps (skinned pulp patches at the true pose) and the documented tip reference
+(``MinkRetargeter.reference_targets``). A cohort that departs from the model (β drawn
+with 2.5× the prior's spread) is scored for mink as an extra row.
+
+Run: ``python benchmarks/bench_retarget.py [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -20,8 +32,10 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import importlib.util  # noqa: E402
+import argparse  # noqa: E402
+import json  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -29,82 +43,160 @@ from fsglove_sdk.hand import load_hand_model  # noqa: E402
 from fsglove_sdk.sim import MotionSpec, generate_motion  # noqa: E402
 from fsglove_sdk.sim.pinch import pinch_pose  # noqa: E402
 
+from fsglove_retarget.metrics import robot_metrics  # noqa: E402
 from fsglove_retarget.naive import JointCopyRetargeter  # noqa: E402
 from fsglove_retarget.retargeter import MinkRetargeter  # noqa: E402
-from fsglove_retarget.robot import tip_positions  # noqa: E402
-from fsglove_retarget.simulated import hand_frames  # noqa: E402
+from fsglove_retarget.simulated import hand_frames, pinch_sweep, true_pulp_gaps  # noqa: E402
+from fsglove_retarget.targets import wrist_frame_points  # noqa: E402
 
-PINCH_GAP_M = 0.010
+PINCH_FINGERS = ("index", "middle", "ring")
+KEYS = ("p50_ms", "p99_ms", "cpu_p50_ms", "cpu_p99_ms", "tip_err_mm", "pinch_success", "false_close", "aperture_err_mm", "penetration_mm")
+DEX_LEAP = {"scaling": 1.6, "low_pass_alpha": 0.2}
+"""dex-retargeting's own LEAP configs (``configs/teleop/leap_hand_right.yml`` and ``..._dexpilot.yml``)."""
+MP_TIPS = (4, 8, 12, 16)
+"""MediaPipe / OpenPose keypoints of the thumb, index, middle and ring tips (wrist is 0)."""
 
 
-def _pinch_sequences(model, rng):
-    seqs = []
-    for subject in range(2):
-        betas = rng.normal(0.0, 1.0, 10)
-        for finger in ("index", "middle", "ring"):
+def sequence(model, betas: np.ndarray, rng: np.random.Generator, free_s: float = 8.0):
+    """Poses ``(T, 16, 3)`` and wrist offsets ``(T, 3)``: free motion, then the pinch sweeps."""
+    motion = generate_motion(MotionSpec(duration_s=free_s), rng)
+    poses, wrist = [motion.pose], [motion.wrist_position]
+    for _ in range(2):
+        for finger in PINCH_FINGERS:
             pinch = pinch_pose(model, betas, finger, rng, max_iterations=40)
-            s = np.linspace(0.0, 1.0, 20)[:, None, None]
-            poses = np.concatenate([s * pinch, np.repeat(pinch[None], 10, 0)])
-            seqs.append((finger, hand_frames(model, betas, poses)))
-    return seqs
+            sweep = pinch_sweep(pinch, np.zeros_like(pinch))
+            poses.append(sweep)
+            wrist.append(np.repeat(motion.wrist_position[-1:], len(sweep), 0))
+    return np.concatenate(poses), np.concatenate(wrist)
 
 
-def main() -> None:
+def timed(step: Callable[[object], np.ndarray], frames: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(positions (T, J), wall (T,), cpu (T,))`` seconds per frame."""
+    q, wall, cpu = [], [], []
+    for f in frames:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        q.append(step(f))
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return np.array(q), np.array(wall), np.array(cpu)
+
+
+def base_keypoints(rt: MinkRetargeter, frame) -> np.ndarray:
+    """``(21, 3)`` keypoints in the robot base frame, wrist at the origin, through mink's palm alignment (m)."""
+    mapping = rt._mapping(frame.hand, frame.betas)
+    kp = wrist_frame_points(frame.keypoints, frame.world_q_wrist, frame.keypoints[0])
+    return kp @ (rt._geo.world_R_palm @ mapping.palm_R_human).T
+
+
+def dex_systems(rt: MinkRetargeter, frames: list) -> tuple[dict[str, Callable], str]:
+    """dex-retargeting steppers (name → frame → positions in ``rt.hand.joint_names`` order), or ``({}, reason)``."""
+    try:
+        from dex_retargeting.retargeting_config import RetargetingConfig
+    except Exception as exc:  # ImportError, or a broken native dependency (pinocchio, nlopt)
+        return {}, f"dex-retargeting not importable ({type(exc).__name__}: {exc}); install fsglove-retarget[compare]"
+    hand = rt.hand
+    tips = [rt.config.finger(f).tip_link for f in ("thumb", *PINCH_FINGERS)]
+    # Per-user scaling: the robot's wrist→tip distance over this user's, mean over the four fingers.
+    kp0 = base_keypoints(rt, frames[0])
+    from fsglove_retarget.robot import tip_positions
+
+    robot_tips = tip_positions(hand, hand.neutral)
+    robot_len = np.mean([np.linalg.norm(robot_tips[f]) for f in ("thumb", *PINCH_FINGERS)])
+    rest = rt._mapping(frames[0].hand, frames[0].betas).skeleton.rest_keypoints
+    user_scale = float(robot_len / np.mean(np.linalg.norm(rest[list(MP_TIPS)], axis=1)))
+    index = {n: i for i, n in enumerate(hand.joint_names)}
+    out = {}
+    for kind in ("vector", "dexpilot"):
+        for label, scale in (("default", DEX_LEAP["scaling"]), ("user", user_scale)):
+            common = dict(urdf_path=str(hand.config.urdf), scaling_factor=scale, low_pass_alpha=DEX_LEAP["low_pass_alpha"])
+            if kind == "vector":
+                cfg = RetargetingConfig(type="vector", target_origin_link_names=["base"] * 4, target_task_link_names=tips,
+                                        target_link_human_indices=np.array([[0, 0, 0, 0], list(MP_TIPS)]), **common)  # fmt: skip
+            else:
+                cfg = RetargetingConfig(type="DexPilot", wrist_link_name="base", finger_tip_link_names=tips, **common)
+            seq = cfg.build()
+            order = np.array([seq.joint_names.index(n) for n in hand.joint_names])
+            origin, task = seq.optimizer.target_link_human_indices
+
+            def step(frame, seq=seq, order=order, origin=origin, task=task) -> np.ndarray:
+                kp = base_keypoints(rt, frame)
+                return seq.retarget(kp[task] - kp[origin])[order]
+
+            name = "dex-retargeting vector" if kind == "vector" else "dex-retargeting dexpilot"
+            out[f"{name} ({'scale 1.6' if label == 'default' else f'user scale {user_scale:.2f}'})"] = step
+    return out, ""
+
+
+def score(rt_ref: MinkRetargeter, positions: np.ndarray, gaps: np.ndarray, targets: np.ndarray) -> dict:
+    return robot_metrics(rt_ref.hand, positions, gaps, PINCH_FINGERS, targets, rt_ref.options.aperture_scale)
+
+
+def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool) -> tuple[dict[str, dict], dict]:
+    poses, wrist = sequence(model, betas, rng)
+    frames = hand_frames(model, betas, poses, wrist)
+    gaps = true_pulp_gaps(model, betas, poses, PINCH_FINGERS)
+    mink_rt = MinkRetargeter("leap_right", model)
+    ref = MinkRetargeter("leap_right", model)
+    names = list(ref.hand.tip_sites)
+    targets = np.array([[r[n] for n in names] for r in (ref.reference_targets(f) for f in frames)])
+    steppers: dict[str, Callable] = {"mink (this plugin)": lambda f: mink_rt.step(f).positions}
+    skipped = ""
+    if with_baselines:
+        naive = JointCopyRetargeter(mink_rt.hand, model)
+        steppers["joint-copy baseline"] = naive.positions
+        dex, skipped = dex_systems(mink_rt, frames)
+        steppers.update(dex)
+    rows = {}
+    for name, step in steppers.items():
+        q, wall, cpu = timed(step, frames)
+        m = score(ref, q, gaps, targets)
+        rows[name] = {
+            "p50_ms": 1e3 * float(np.percentile(wall, 50)), "p99_ms": 1e3 * float(np.percentile(wall, 99)),
+            "cpu_p50_ms": 1e3 * float(np.percentile(cpu, 50)), "cpu_p99_ms": 1e3 * float(np.percentile(cpu, 99)),
+            **{k: m[k] for k in ("tip_err_mm", "pinch_success", "false_close", "aperture_err_mm", "penetration_mm")},
+            "gap_curve": m["gap_curve"], "n_touch": m["n_touch"], "n_open": m["n_open"],
+        }  # fmt: skip
+    info = {"frames": len(frames), "skipped": skipped, "touch_pair_frames": rows["mink (this plugin)"]["n_touch"],
+            "open_pair_frames": rows["mink (this plugin)"]["n_open"]}  # fmt: skip
+    return rows, info
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", help="write the per-system results as JSON")
+    args = parser.parse_args(argv)
     model = load_hand_model("right")
     rng = np.random.default_rng(5)
-    betas = rng.normal(0.0, 1.0, 10)
-    motion = generate_motion(MotionSpec(duration_s=10.0), rng)
-    frames = hand_frames(model, betas, motion.pose, motion.wrist_position, motion.times_ns)
-    pinches = _pinch_sequences(model, rng)
-
-    mink_rt = MinkRetargeter("leap_right", model)
-    naive = JointCopyRetargeter(mink_rt.hand, model)
-    rows = []
-
-    # mink: latency, tip error (non-pinch frames), targets reused for the baseline.
-    mink_rt.reset()
-    mink_rt.step(frames[0])
-    lat, err, targets, pinching = [], [], [], []
-    for f in frames:
-        t = time.perf_counter()
-        r = mink_rt.step(f)
-        lat.append(time.perf_counter() - t)
-        targets.append(r.targets)
-        pinching.append(max(r.diagnostics.pinch_weight.values()) > 0.0)
-        if not pinching[-1]:
-            err.append(np.mean(list(r.diagnostics.tip_error_m.values())))
-    ok = 0
-    for finger, seq in pinches:
-        mink_rt.reset()
-        for f in seq:
-            r = mink_rt.step(f)
-        tips = tip_positions(mink_rt.hand, r.positions)
-        ok += np.linalg.norm(tips["thumb"] - tips[finger]) <= PINCH_GAP_M
-    rows.append(("mink (this plugin)", np.array(lat), np.mean(err), ok / len(pinches)))
-
-    # Joint copy on the same inputs.
-    lat, err = [], []
-    geo = mink_rt._geo
-    for f, tgt, pin in zip(frames, targets, pinching):
-        t = time.perf_counter()
-        q = naive.positions(f)
-        lat.append(time.perf_counter() - t)
-        if not pin:
-            tips = tip_positions(mink_rt.hand, q)
-            err.append(np.mean([np.linalg.norm(tips[k] - (geo.world_R_palm @ tgt[k] + geo.world_p_palm)) for k in tgt]))
-    ok = 0
-    for finger, seq in pinches:
-        tips = tip_positions(mink_rt.hand, naive.positions(seq[-1]))
-        ok += np.linalg.norm(tips["thumb"] - tips[finger]) <= PINCH_GAP_M
-    rows.append(("joint-copy baseline", np.array(lat), np.mean(err), ok / len(pinches)))
-
-    print(f"LEAP right, {len(frames)} frames of simulated motion + {len(pinches)} held pinches, one thread")
-    print(f"{'method':24s} {'p50 ms':>8s} {'p99 ms':>8s} {'tip err mm':>11s} {'pinch ok':>9s}")
-    for name, lat, e, p in rows:
-        print(f"{name:24s} {1e3 * np.percentile(lat, 50):8.3f} {1e3 * np.percentile(lat, 99):8.3f} {1e3 * e:11.1f} {100 * p:8.0f}%")
-    if importlib.util.find_spec("dex_retargeting") is None:
-        print(f"{'dex-retargeting':24s} skipped: not installed (optional extra)")
+    rows, info = run(model, rng.normal(0.0, 1.0, 10), rng, with_baselines=True)
+    cohort, _ = run(model, 2.5 * rng.normal(0.0, 1.0, 10), rng, with_baselines=False)
+    rows["mink, cohort β ~ N(0, 2.5²)"] = cohort["mink (this plugin)"]
+    print(f"LEAP right, {info['frames']} frames (8 s free motion + 6 pinch sweeps), one thread; "
+          f"{info['touch_pair_frames']} touching and {info['open_pair_frames']} open (> 25 mm) thumb–finger pair-frames")  # fmt: skip
+    head = f"{'system':42s} {'p50':>6s} {'p99':>6s} {'cpu50':>6s} {'cpu99':>6s} {'tip mm':>7s} {'pinch':>6s} {'false':>6s} {'apert':>6s} {'pen mm':>7s}"
+    print(head)
+    for name, r in rows.items():
+        print(f"{name:42s} {r['p50_ms']:6.2f} {r['p99_ms']:6.2f} {r['cpu_p50_ms']:6.2f} {r['cpu_p99_ms']:6.2f} {r['tip_err_mm']:7.1f} "
+              f"{100 * r['pinch_success']:5.0f}% {100 * r['false_close']:5.1f}% {r['aperture_err_mm']:6.1f} {r['penetration_mm']:7.1f}")  # fmt: skip
+    if info["skipped"]:
+        print(f"{'dex-retargeting':42s} skipped: {info['skipped']}")
+    mink_cpu = rows["mink (this plugin)"]["cpu_p50_ms"]
+    for name, r in rows.items():
+        if name.startswith("dex-retargeting"):
+            print(f"CPU p50 ratio {name} / mink: {r['cpu_p50_ms'] / mink_cpu:.1f}×")
+    print("pad gap (median, mm) by human pulp gap bin, mm:")
+    bins = rows["mink (this plugin)"]["gap_curve"]
+    print(f"{'system':42s} " + " ".join(f"{f'{lo:.0f}-{hi:.0f}':>6s}" for lo, hi, _, _ in bins))
+    for name, r in rows.items():
+        print(f"{name:42s} " + " ".join(f"{med:6.1f}" for _, _, med, _ in r["gap_curve"]))
+    if args.json:
+        out = {name: {k: r[k] for k in KEYS} for name, r in rows.items()}
+        out["_info"] = info
+        if info["skipped"]:
+            out["dex-retargeting"] = {"skipped": info["skipped"]}
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
