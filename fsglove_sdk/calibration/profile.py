@@ -131,21 +131,62 @@ class _Reader:
             raise self.fail(path, f"must be {getattr(kind, '__name__', kind)}, got {type(value).__name__}")
         return value
 
-    def vector(self, d: dict, key: str, n: int, path: str) -> np.ndarray:
+    def numbers(self, d: dict, key: str, n: int, path: str) -> list[float]:
+        """``n`` finite numbers as floats (plain Python: a profile holds ~70 short vectors)."""
         value = self.get(d, key, list, path)
         if len(value) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             raise self.fail(path, f"must be a list of {n} numbers")
-        arr = np.asarray(value, dtype=float)
-        if not np.all(np.isfinite(arr)):
+        try:
+            out = [float(v) for v in value]
+        except OverflowError:
+            raise self.fail(path, "contains a number too large for a float") from None
+        if not all(map(math.isfinite, out)):
             raise self.fail(path, "contains a non-finite number")
-        return arr
+        return out
 
-    def rotation(self, d: dict, key: str, path: str) -> np.ndarray:
-        q = self.vector(d, key, 4, path)
-        norm = np.linalg.norm(q)
+    def vector(self, d: dict, key: str, n: int, path: str) -> np.ndarray:
+        return np.array(self.numbers(d, key, n, path))
+
+    def quaternion(self, d: dict, key: str, path: str) -> list[float]:
+        q = self.numbers(d, key, 4, path)
+        norm = math.sqrt(sum(v * v for v in q))
         if abs(norm - 1.0) > 1e-3:
             raise self.fail(path, f"is not a unit quaternion (norm {norm:.4f})")
-        return quat_to_matrix(quat_normalize(q))
+        return q
+
+    def rotation(self, d: dict, key: str, path: str) -> np.ndarray:
+        return quat_to_matrix(quat_normalize(self.quaternion(d, key, path)))
+
+
+_MAX_RESIDUAL_DEPTH = 4
+
+
+def _number_or_none(value: Any) -> bool:
+    return value is None or isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _residuals(r: _Reader, residuals: dict[str, Any]) -> dict[str, Any]:
+    """Residuals are free-form figures, but the per-IMU lists the tools read must have their shape."""
+
+    def depth(value: Any, level: int) -> int:
+        children = value.values() if isinstance(value, dict) else value
+        nested = [v for v in children if isinstance(v, (dict, list))]
+        if not nested or level >= _MAX_RESIDUAL_DEPTH:
+            return level + bool(nested)
+        return max(depth(v, level + 1) for v in nested)
+
+    if depth(residuals, 0) > _MAX_RESIDUAL_DEPTH:
+        raise r.fail("residuals", f"is nested deeper than {_MAX_RESIDUAL_DEPTH} levels")
+    holds = residuals.get("hold_residual_deg", {})
+    if not isinstance(holds, dict):
+        raise r.fail("residuals.hold_residual_deg", f"must be an object of per-hold lists, got {type(holds).__name__}")
+    for name, values in holds.items():
+        if not isinstance(values, list) or len(values) != NUM_IMUS or not all(map(_number_or_none, values)):
+            raise r.fail(f"residuals.hold_residual_deg.{name}", f"must be a list of {NUM_IMUS} numbers (or null)")
+    hinge = residuals.get("hinge_residual_deg", [])
+    if not isinstance(hinge, list) or len(hinge) > NUM_IMUS or not all(map(_number_or_none, hinge)):
+        raise r.fail("residuals.hinge_residual_deg", f"must be a list of at most {NUM_IMUS} numbers (or null)")
+    return residuals
 
 
 def profile_from_dict(data: Any, where: str = "<profile>") -> CalibrationProfile:
@@ -165,13 +206,14 @@ def profile_from_dict(data: Any, where: str = "<profile>") -> CalibrationProfile
     imus = r.get(data, "imus", list, "imus")
     if len(imus) != NUM_IMUS:
         raise r.fail("imus", f"must list {NUM_IMUS} IMUs, has {len(imus)}")
-    A = np.empty((NUM_IMUS, 3, 3))
-    C = np.empty((NUM_IMUS, 3, 3))
+    q_A, q_C = [], []
     for k, entry in enumerate(imus):
         if r.get(entry, "imu", int, f"imus[{k}].imu") != k:
             raise r.fail(f"imus[{k}].imu", f"must be {k} (IMUs listed in order)")
-        A[k] = r.rotation(entry, "model_q_imuworld", f"imus[{k}].model_q_imuworld")
-        C[k] = r.rotation(entry, "link_q_imu", f"imus[{k}].link_q_imu")
+        q_A.append(r.quaternion(entry, "model_q_imuworld", f"imus[{k}].model_q_imuworld"))
+        q_C.append(r.quaternion(entry, "link_q_imu", f"imus[{k}].link_q_imu"))
+    A = quat_to_matrix(quat_normalize(np.array(q_A)))
+    C = quat_to_matrix(quat_normalize(np.array(q_C)))
     betas_raw = r.get(data, "betas", list, "betas")
     betas = r.vector(data, "betas", len(betas_raw), "betas")
     if np.abs(betas).max(initial=0.0) > 10:
@@ -191,7 +233,7 @@ def profile_from_dict(data: Any, where: str = "<profile>") -> CalibrationProfile
         created=r.get(data, "created", str, "created"),
         model_R_trackerworld=r.rotation(tracker, "model_q_trackerworld", "tracker.model_q_trackerworld"),
         tracker_T_wrist=tracker_T_wrist,
-        residuals=r.get(data, "residuals", dict, "residuals"),
+        residuals=_residuals(r, r.get(data, "residuals", dict, "residuals")),
         software_version=r.get(data, "software_version", str, "software_version"),
     )
 
@@ -200,11 +242,25 @@ def load_profile(path: str | os.PathLike) -> CalibrationProfile:
     """Read and validate a profile file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes()
     except OSError as exc:
         raise ProfileError(f"{path}: cannot read profile ({exc.strerror or exc})") from None
+    return profile_from_json(text, str(path))
+
+
+def profile_from_json(text: bytes | str, where: str = "<profile>") -> CalibrationProfile:
+    """Parse and validate a profile's JSON text; ``ProfileError`` names ``where`` and what is wrong."""
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ProfileError(f"{where}: not a profile (not UTF-8 text at byte {exc.start})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ProfileError(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
-    return profile_from_dict(data, str(path))
+        raise ProfileError(f"{where}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
+    except RecursionError:
+        raise ProfileError(f"{where}: not a profile (JSON nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer past Python's digit limit
+        raise ProfileError(f"{where}: not valid JSON ({exc})") from None
+    return profile_from_dict(data, where)

@@ -42,10 +42,14 @@ def run_show(args: argparse.Namespace) -> int:
     for col in ("IMU", "link", "installation °", *[f"{n} res °" for n in holds], "hinge res °"):
         table.add_column(col, justify="right")
     for k in range(16):
-        h = hinge[k] if k < len(hinge) and hinge[k] is not None else float("nan")
-        table.add_row(str(k), JOINT_NAMES[k], f"{mounting[k]:.1f}", *[f"{v[k]:.2f}" for v in holds.values()], f"{h:.2f}")
+        h = hinge[k] if k < len(hinge) else None
+        table.add_row(str(k), JOINT_NAMES[k], f"{mounting[k]:.1f}", *[_deg(v[k]) for v in holds.values()], _deg(h))
     console.print(table)
     for key in ("heading_spread_deg", "pinch_gap_mm", "shape_fallback", "tracker_rotation_residual_deg", "tracker_pivot_residual_mm", "compute_ms"):
         if key in res:
             console.print(f"{key}: {res[key]}")
     return 0
+
+
+def _deg(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"

@@ -25,6 +25,7 @@ Every problem is a ``ConfigError`` naming the file, the key and what is wrong.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,12 +190,20 @@ def load_config(path: str | Path) -> GloveConfig:
         text = Path(path).read_bytes()
     except OSError as exc:
         raise ConfigError(source, "", f"cannot read file: {exc.strerror or exc}") from None
+    return config_from_toml(text, source)
+
+
+def config_from_toml(text: bytes, source_name: str = "<config>") -> GloveConfig:
+    """Parse and validate glove TOML bytes; ``ConfigError`` names ``source_name``, the key and the problem."""
+    source = source_name
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ConfigError(source, "", f"not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, "", f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise ConfigError(source, "", "arrays or tables nested too deeply") from None
     return parse_config(data, source)
 
 
@@ -358,9 +367,11 @@ def _get(src: str, table: dict[str, Any], prefix: str, name: str, kind: type, de
     if isinstance(value, bool) and kind is not bool:
         raise ConfigError(src, key, f"expected {kind.__name__}, got boolean {value!r}")
     if kind is float and isinstance(value, int):
-        return float(value)
+        value = float(value)
     if not isinstance(value, kind):
         raise ConfigError(src, key, f"expected {kind.__name__}, got {type(value).__name__} {value!r}")
+    if kind is float and not math.isfinite(value):
+        raise ConfigError(src, key, f"must be a finite number, got {value!r}")
     return value
 
 

@@ -8,6 +8,7 @@ that is wrong (``MessageError``).
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -203,10 +204,14 @@ class _Fields:
         v = self.get(d, key, list, path)
         if n is not None and len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
             raise self.fail(path, f"must be a list of {n if n is not None else 'any number of'} numbers")
-        arr = np.asarray(v, dtype=np.float64)
-        if not np.all(np.isfinite(arr)):
+        try:
+            values = [float(x) for x in v]
+        except OverflowError:
+            raise self.fail(path, "contains a number too large for a float") from None
+        # Plain-Python checks: these vectors hold 3 or 4 numbers, where numpy's per-call cost dominates.
+        if not all(map(math.isfinite, values)):
             raise self.fail(path, "contains a non-finite number")
-        return arr
+        return np.array(values)
 
     def ints(self, d: Any, key: str, n: int) -> list[int]:
         v = self.get(d, key, list)
@@ -231,7 +236,9 @@ def loads(data: bytes, where: str) -> dict[str, Any]:
     """Parse one JSON message; ``MessageError`` naming ``where`` if it is not a JSON object."""
     try:
         obj = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except RecursionError:
+        raise MessageError(f"{where}: not valid JSON (nested too deeply)") from None
+    except ValueError as exc:  # UnicodeDecodeError, JSONDecodeError, integers past Python's digit limit
         raise MessageError(f"{where}: not valid JSON ({exc})") from None
     if not isinstance(obj, dict):
         raise MessageError(f"{where}: expected a JSON object, got {type(obj).__name__}")

@@ -37,6 +37,7 @@ from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX
 MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
 _OP_CHUNK = 0x06
+_OP_DATA_END = 0x0F
 _RECORD_HEADER = struct.Struct("<BQ")
 _DECODERS = {GLOVE_FRAME_SCHEMA_NAME: decode_glove_frame, RIGID_BODY_SCHEMA_NAME: decode_rigid_body,
              HAND_POSE_SCHEMA_NAME: decode_hand_frame}  # fmt: skip
@@ -141,7 +142,9 @@ class Recording:
         self._damage[offset] = reason
 
     def records(self) -> Iterator[Any]:
-        """Every MCAP record up to the footer, chunks opened and CRCs checked.
+        """Every record of the data section (up to Data End), chunks opened and CRCs checked.
+
+        The summary section after it only repeats schemas and channels and indexes the data.
 
         A damaged chunk or record is skipped and listed in ``damage`` (``RecordingError``
         when ``strict``); a record that cannot be framed or parsed ends the walk there.
@@ -169,7 +172,7 @@ class Recording:
                     yield from inner
                 elif record is not None:
                     yield record
-                if opcode == _OP_FOOTER:
+                if opcode in (_OP_DATA_END, _OP_FOOTER):
                     break
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
