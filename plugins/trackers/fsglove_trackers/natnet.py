@@ -8,6 +8,12 @@ data port (1511), which a second socket joins. Unicast clients send keep-alives.
 
 Motive's world is y-up, metres, right-handed; positions are passed on in that
 frame (times ``scale``) and quaternions are reordered from x,y,z,w to w,x,y,z.
+
+Only packets sent from the configured server's address are used; server info
+is accepted only in a supported bitstream version, and once connected only with
+the version it first gave (a spoofed reply cannot change how frames are read).
+Every packet that is refused, from anywhere, is counted in health, and no packet
+can end the receiver.
 """
 
 from __future__ import annotations
@@ -135,6 +141,12 @@ class NatNetTracker(Tracker):
         scale: float = 1.0,
         queue_size: int = 4096,
     ) -> None:
+        if isinstance(command_port, bool) or not isinstance(command_port, int) or not 0 < command_port <= 65535:
+            raise ValueError(f"natnet: command port {command_port!r} is outside 1..65535")
+        try:
+            self._server_ip = socket.gethostbyname(server)
+        except (OSError, UnicodeError) as exc:
+            raise ValueError(f"natnet: cannot resolve server {server!r}: {exc}") from None
         self.server = (server, int(command_port))
         self.multicast_group = multicast_group
         self.scale = float(scale)
@@ -144,6 +156,7 @@ class NatNetTracker(Tracker):
         self._names_lock = threading.Lock()
         self._info: ServerInfo | None = None
         self._got_info = threading.Event()
+        self._refused_info: NatNetError | None = None
         self._got_models = threading.Event()
         self._stop = threading.Event()
         self.overflow = 0
@@ -197,11 +210,12 @@ class NatNetTracker(Tracker):
             self._send(encode_connect())
             if self._got_info.wait(min(0.5, max(0.0, deadline - time.monotonic()))):
                 break
+            if self._refused_info is not None:
+                raise self._refused_info
             if time.monotonic() >= deadline:
                 raise TimeoutError(f"natnet: no NAT_SERVERINFO from {self.server[0]}:{self.server[1]} within {timeout_s:g} s "
                                    "(is Motive streaming, and in the same unicast/multicast mode?)")  # fmt: skip
         assert self._info is not None
-        check_version(self._info.version)
         self._health.set_connected(True)
         self._send(encode_packet(NAT_REQUEST_MODELDEF))
         self._got_models.wait(min(1.0, timeout_s))
@@ -221,34 +235,52 @@ class NatNetTracker(Tracker):
                 return
             for sock in readable:
                 try:
-                    data = sock.recv(65536)
+                    data, sender = sock.recvfrom(65536)
                 except OSError as exc:
                     if self._stop.is_set():
                         return
                     self._health.error(f"receive: {exc}")
                     continue
-                self._handle(data, time.monotonic_ns())
+                self._handle(data, time.monotonic_ns(), sender)
             if self.multicast_group is None and time.monotonic() - last_keepalive > KEEPALIVE_S and self._got_info.is_set():
                 self._send(encode_packet(NAT_KEEPALIVE))
                 last_keepalive = time.monotonic()
 
-    def _handle(self, data: bytes, host_time_ns: int) -> None:
+    def _handle(self, data: bytes, host_time_ns: int, sender: tuple[str, int] | None = None) -> None:
+        """One datagram from ``sender``; anything unusable is counted in health, nothing raises."""
+        if sender is not None and sender[0] != self._server_ip:
+            self._health.bad(f"packet from {sender[0]}:{sender[1]} ignored (server is {self._server_ip})")
+            return
         try:
-            packet = split_packet(data)
-            if packet.message_id == NAT_SERVERINFO:
-                self._info = parse_server_info(packet.payload)
-                self._got_info.set()
-            elif self._info is None:
-                return
-            elif packet.message_id == NAT_MODELDEF:
-                models = parse_model_definitions(packet.payload, self._info.version)
-                with self._names_lock:
-                    self._names.update(models.rigid_bodies)
-                self._got_models.set()
-            elif packet.message_id == NAT_FRAMEOFDATA:
-                self._frame(parse_frame(packet.payload, self._info.version), host_time_ns)
+            self._packet(data, host_time_ns)
         except NatNetError as exc:
             self._health.bad(str(exc))
+        except Exception as exc:  # never let one datagram end the receiver: count it and go on
+            self._health.bad(f"unusable packet: {type(exc).__name__}: {exc}")
+
+    def _packet(self, data: bytes, host_time_ns: int) -> None:
+        packet = split_packet(data)
+        if packet.message_id == NAT_SERVERINFO:
+            info = parse_server_info(packet.payload)
+            try:
+                check_version(info.version)
+            except NatNetError as exc:
+                self._refused_info = exc
+                raise
+            if self._info is not None and info.version != self._info.version:
+                raise NatNetError(f"server info with NatNet {info.version[0]}.{info.version[1]} ignored: the server "
+                                  f"connected with {self._info.version[0]}.{self._info.version[1]}")  # fmt: skip
+            self._info = info
+            self._got_info.set()
+        elif self._info is None:
+            return
+        elif packet.message_id == NAT_MODELDEF:
+            models = parse_model_definitions(packet.payload, self._info.version)
+            with self._names_lock:
+                self._names.update(models.rigid_bodies)
+            self._got_models.set()
+        elif packet.message_id == NAT_FRAMEOFDATA:
+            self._frame(parse_frame(packet.payload, self._info.version), host_time_ns)
 
     def _frame(self, frame: MocapFrame, host_time_ns: int) -> None:
         if not self._health.frame(host_time_ns, frame.frame_number):
