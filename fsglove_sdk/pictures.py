@@ -32,9 +32,13 @@ _LIGHT = np.array([0.3, 0.5, 1.0]) / np.linalg.norm([0.3, 0.5, 1.0])
 
 
 def view_points(model_p: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` model-frame points as plot coordinates ``(x, z, y)``: the back of the hand (+y) points up."""
+    """``(..., 3)`` model-frame points as plot coordinates ``(x, −z, y)``: the back of the hand (+y) points up.
+
+    A rotation (determinant +1) about the x axis, not a swap of y and z: a swap is a reflection and
+    would draw a right hand as a left one.
+    """
     p = np.asarray(model_p, dtype=float)
-    return p[..., [0, 2, 1]]
+    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
 
 
 def _equal_box(ax: Any, points: np.ndarray, margin: float = 0.01) -> None:

@@ -207,3 +207,9 @@ def test_report_command(take_path, tmp_path, capsys, sim):
         assert_readable_png(out / f"{name}_right.png")
     assert main(["report", str(tmp_path / "nothing.mcap")]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_view_points_is_a_rotation_not_a_mirror():
+    basis = pictures.view_points(np.eye(3))
+    assert np.linalg.det(basis) == pytest.approx(1.0)
+    assert pictures.view_points(np.array([0.0, 1.0, 0.0])) == pytest.approx([0.0, 0.0, 1.0])  # back of the hand up
