@@ -36,15 +36,19 @@ class _Timed:
         self._obj = obj
         self._call = getattr(obj, method)
         self.ns: list[int] = []
+        self.started: list[int] = []
+        self.cpu_ns: list[int] = []
         setattr(self, method, self._timed)
 
     def __getattr__(self, name: str):
         return getattr(self._obj, name)
 
     def _timed(self, *args):
-        t = time.perf_counter_ns()
+        t, c = time.perf_counter_ns(), time.thread_time_ns()
         out = self._call(*args)
         self.ns.append(time.perf_counter_ns() - t)
+        self.cpu_ns.append(time.thread_time_ns() - c)
+        self.started.append(t)
         return out
 
 
@@ -80,10 +84,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         command = _Timed(output, "command")
         arrivals: dict[int, int] = {}
         stats = TeleopStats()
+        write_ns: list[int] = []
+
+        def after_command(glove_frame, hand_frame) -> None:
+            if output.last_goal_write_ns >= command.started[-1]:  # none once the watchdog has switched torque off
+                write_ns.append(output.last_goal_write_ns - command.started[-1])
+
         with output:
             output.start()
             teleop_loop(_paced(rec.frames, args.rate, arrivals), tracker, retargeter, command, stats,
-                        arrival_ns=lambda f: arrivals[id(f)])  # fmt: skip
+                        arrival_ns=lambda f: arrivals[id(f)], on_frame=after_command)  # fmt: skip
             bus = output.stats()
     finally:
         sim.terminate()
@@ -93,21 +103,31 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         a = np.asarray(ns) / 1e6
         return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
 
+    cpu = {"tracker (HandTracker.process)": pct(tracker.cpu_ns), "retarget (mink)": pct(retargeter.cpu_ns),
+           "safety + sync write + 50 Hz read": pct(command.cpu_ns),
+           "frame arrival → goal written": pct(np.add(np.add(tracker.cpu_ns, retargeter.cpu_ns), command.cpu_ns).tolist())}  # fmt: skip
     rows = {"tracker (HandTracker.process)": pct(tracker.ns), "retarget (mink)": pct(retargeter.ns),
+            "safety + sync write": pct(write_ns),
             "safety + sync write + 50 Hz read": pct(command.ns), "frame arrival → goal written": pct(stats.latency_ns)}  # fmt: skip
     print(f"bench_teleop: {stats.frames} frames at {args.rate:g} Hz over {args.duration:g} s, simulated LEAP bus in its own process, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
-    print(f"{'stage':36s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
+    print("wall: elapsed time (includes waiting for a CPU); cpu: this thread's CPU time, which load does not stretch")
+    print(f"{'stage':36s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'cpu p50':>8s} {'cpu p99':>8s}")
     for name, (p50, p99, mx) in rows.items():
-        print(f"{name:36s} {p50:8.3f} {p99:8.3f} {mx:8.3f}")
+        c50, c99 = cpu[name][:2] if name in cpu else (float("nan"), float("nan"))
+        print(f"{name:36s} {p50:8.3f} {p99:8.3f} {mx:8.3f} {c50:8.3f} {c99:8.3f}")
     print(f"bus: {bus['goal_writes']} goal writes, {bus['reads_ok']} telemetry reads, {bus['status_corrupt']} corrupt / "
-          f"{bus['status_missing']} missing status packets")  # fmt: skip
+          f"{bus['status_missing']} missing status packets; watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
     total = rows["frame arrival → goal written"]
     result = {
         "frames": stats.frames, "rate_hz": args.rate, "duration_s": args.duration,
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
+        "write_p50_ms": rows["safety + sync write"][0], "write_p99_ms": rows["safety + sync write"][1],
         "command_p50_ms": rows["safety + sync write + 50 Hz read"][0], "command_p99_ms": rows["safety + sync write + 50 Hz read"][1],
+        "frame_to_goal_cpu_p50_ms": cpu["frame arrival → goal written"][0],
+        "frame_to_goal_cpu_p99_ms": cpu["frame arrival → goal written"][1],
+        "watchdog": bus["watchdog"], "goal_writes": bus["goal_writes"],
         "load_average": os.getloadavg()[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,
     }  # fmt: skip
     if args.json:

@@ -14,6 +14,7 @@ is always the one sent.
 from __future__ import annotations
 
 import argparse
+import itertools
 import signal
 import sys
 import time
@@ -175,12 +176,6 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         with output:
-            try:
-                output.start()
-            except (RuntimeError, OSError) as exc:
-                raise CommandFailed(str(exc)) from None
-            mode = " (dry run: torque stays off)" if args.dry_run else ""
-            print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
             if exporter_cls is not None:
                 try:
                     exporter = exporter_cls(args.record, {"profiles": [profile], "metadata": {"robot": args.robot, "port": args.port}})
@@ -188,7 +183,19 @@ def run(args: argparse.Namespace) -> int:
                     raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
             try:
                 with open_source(args.source) as source:
-                    teleop_loop(source.frames(), tracker, retargeter, output, stats, on_frame=on_frame, max_frames=args.frames)
+                    frames = iter(source.frames())
+                    # The watchdog starts with the output: start it once frames flow, not while the source opens.
+                    first = next(frames, None)
+                    if first is None:
+                        raise CommandFailed(f"--source {args.source}: ended before its first frame")
+                    try:
+                        output.start()
+                    except (RuntimeError, OSError) as exc:
+                        raise CommandFailed(str(exc)) from None
+                    mode = " (dry run: torque stays off)" if args.dry_run else ""
+                    print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
+                    teleop_loop(itertools.chain([first], frames), tracker, retargeter, output, stats, on_frame=on_frame,
+                                max_frames=args.frames)  # fmt: skip
             except (PluginError, ValueError, TimeoutError) as exc:
                 raise CommandFailed(f"--source {args.source}: {exc}") from None
             except RuntimeError as exc:

@@ -121,16 +121,25 @@ class DynamixelBus:
                                f"(expected IDs {_id_list(self.ids)}); check power, wiring, baud rate and IDs")  # fmt: skip
         return models
 
-    def write(self, reg: ct.Register, values: int | Sequence[int], ids: Sequence[int] | None = None) -> None:
-        """Write ``reg`` on each servo (one value, or one per id) and check every status packet."""
+    def write(self, reg: ct.Register, values: int | Sequence[int], ids: Sequence[int] | None = None, attempts: int = 3) -> None:
+        """Write ``reg`` on each servo (one value, or one per id) and check every status packet.
+
+        A lost or corrupt status packet is retried (``attempts`` tries; a write is idempotent);
+        a servo that answers with an error byte is not.
+        """
         ids = self.ids if ids is None else tuple(ids)
         vals = [int(values)] * len(ids) if np.ndim(values) == 0 else [int(v) for v in values]
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[reg.size]
         for i, v in zip(ids, vals):
-            try:
-                result, error = fn(self._port, i, reg.address, ct.to_unsigned(v, reg.size))
-            except _IO_ERRORS as exc:
-                raise self._lost(exc) from None
+            for _ in range(attempts):
+                try:
+                    result, error = fn(self._port, i, reg.address, ct.to_unsigned(v, reg.size))
+                except _IO_ERRORS as exc:
+                    raise self._lost(exc) from None
+                if result == dxl.COMM_SUCCESS:
+                    break
+                self.counters.rx_timeout += result == dxl.COMM_RX_TIMEOUT
+                self.counters.rx_corrupt += result == dxl.COMM_RX_CORRUPT
             if result != dxl.COMM_SUCCESS:
                 raise LeapBusError(f"{self.port_name}: servo {i} did not confirm {reg.name} = {v} ({self._ph.getTxRxResult(result)})")
             if error:

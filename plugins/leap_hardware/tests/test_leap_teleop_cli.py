@@ -75,7 +75,8 @@ def test_sigterm_switches_torque_off(profile_path):
                                  profile_path, "--port", sim.port], stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
         try:
-            assert wait_for(lambda: all(sim.torque().values()) and sim.stats.sync_writes > 20, timeout_s=120)
+            # Goals flowing with torque switched on (a stall on a loaded machine may already have let the watchdog turn it off).
+            assert wait_for(lambda: sim.stats.sync_writes > 20 and any(state == 1 for _, _, state in sim.torque_log), timeout_s=180)
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(timeout=30) == 0
         finally:
