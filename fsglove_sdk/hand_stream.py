@@ -68,8 +68,15 @@ def joint_validity(imu_ok: np.ndarray) -> np.ndarray:
     return imu_ok & parent_ok
 
 
+class WrongHandError(ValueError):
+    """A glove frame of the other hand than the tracker's profile: calibrating it would give a mirrored pose."""
+
+
 class HandTracker:
     """Turns glove frames of one hand into ``HandFrame``s with a calibration profile.
+
+    A frame of the other hand raises ``WrongHandError`` (a left profile cannot
+    calibrate a right glove).
 
     Joints resting on a stale IMU keep that IMU's last reading and are flagged;
     joints whose IMU is missing hold their last valid rotation (identity if none)
@@ -104,6 +111,9 @@ class HandTracker:
 
     def process(self, frame: GloveFrame, tracker_pose: RigidBodyPose | None = None) -> HandFrame:
         """Calibrate one glove frame; ``tracker_pose`` (aligned to the frame time) places the wrist."""
+        if frame.hand is not self.profile.hand and HandSide.parse(frame.hand) is not self.profile.hand:
+            raise WrongHandError(f"glove {frame.glove_id!r} streams the {HandSide.parse(frame.hand).value} hand but the "
+                                 f"calibration profile is for the {self.profile.hand.value} hand; use that hand's profile")  # fmt: skip
         quats = np.empty((NUM_IMUS, 4))
         usable = np.zeros(NUM_IMUS, dtype=bool)
         for k, sample in enumerate(frame.samples):

@@ -28,13 +28,13 @@ def _setup(hand, seed=0):
     return profile, poses, readings
 
 
-def _frame(quats, t_ns, fresh=None, missing=()):
+def _frame(quats, t_ns, fresh=None, missing=(), hand=HandSide.RIGHT):
     fresh = np.ones(16, dtype=bool) if fresh is None else fresh
     samples = []
     for k in range(16):
         status = ImuStatus.MISSING if k in missing else (ImuStatus.OK if fresh[k] else ImuStatus.STALE)
         samples.append(ImuSample(k, t_ns, t_ns, 0, quats[k], status=status))
-    return GloveFrame(t_ns, samples, fresh.copy(), np.zeros(16, dtype=np.int64))
+    return GloveFrame(t_ns, samples, fresh.copy(), np.zeros(16, dtype=np.int64), HandSide.parse(hand))
 
 
 @pytest.mark.parametrize("hand", ["right", "left"])
@@ -43,7 +43,7 @@ def test_stream_reproduces_the_true_pose_and_keypoints(hand):
     model = load_hand_model(hand)
     tracker = HandTracker(profile, model, with_vertices=True)
     truth = FastHand(model, profile.betas)
-    for i, out in enumerate(tracker.stream(_frame(q, n * 10_000_000) for n, q in enumerate(readings))):
+    for i, out in enumerate(tracker.stream(_frame(q, n * 10_000_000, hand=hand) for n, q in enumerate(readings))):
         err = quat_angle(axis_angle_to_quat(out.pose), axis_angle_to_quat(poses[i]))
         assert np.rad2deg(err).max() < 1e-5  # arccos resolution near 0
         verts, _, kp = truth.forward(poses[i])

@@ -5,6 +5,13 @@ the server can also set up the IMUs (``ImuSetup``): it releases the ports, sends
 sequence and reopens them at the new settings. Prints one
 ``serving <glove> on <host:port>`` line once it listens, and exits 0 on SIGTERM or
 SIGINT after ending every client stream.
+
+Defaults keep the glove off the network: it listens on loopback, and a bind to any
+other address needs a token (``--token-file``) or an explicit ``--insecure-public``
+(which warns that anyone who can reach the port can stream, stop and reconfigure
+the glove). The port is exclusive: a second server on it fails with a clear error.
+With ``--config``, serial ports that cannot be opened are an error before serving.
+See docs/security.md.
 """
 
 from __future__ import annotations
@@ -25,24 +32,46 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     auth.add_argument("--token-file", help="file holding the shared token")
     p.add_argument("--tls-cert", help="PEM server certificate chain (with --tls-key)")
     p.add_argument("--tls-key", help="PEM private key of the certificate")
+    p.add_argument("--insecure-public", action="store_true",
+                   help="allow a non-loopback --bind without a token (anyone on the network can control the glove)")  # fmt: skip
     p.add_argument("--queue", type=int, default=200, help="per-client queue, frames (slow clients drop beyond it)")
     p.add_argument("--max-clients", type=int, default=32, help="concurrent streaming clients")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsglove_sdk.cli.main import CliError
-    from fsglove_sdk.transport.server import GloveServer, read_token_file
+    import sys
+
+    from fsglove_sdk.cli.main import CliError, CommandFailed
+    from fsglove_sdk.transport.server import GloveServer, check_tls_pair, is_loopback, parse_bind, read_token_file
 
     if (args.tls_cert is None) != (args.tls_key is None):
         raise CliError("--tls-cert and --tls-key go together")
+    if args.queue < 1 or args.max_clients < 1:
+        raise CliError("--queue and --max-clients must be >= 1")
     try:
+        host, _ = parse_bind(args.bind)
         token = read_token_file(args.token_file) if args.token_file else args.token
         cert = _read(args.tls_cert) if args.tls_cert else None
         key = _read(args.tls_key) if args.tls_key else None
+        if cert is not None and key is not None:
+            check_tls_pair(cert, key)
     except ValueError as exc:
-        raise CliError(str(exc)) from None
+        raise CliError(f"--bind {args.bind}: {exc}" if "bind address" in str(exc) else str(exc)) from None
+    if not is_loopback(host) and token is None:
+        if not args.insecure_public:
+            raise CliError(f"--bind {args.bind} reaches beyond this machine without a token: anyone who can reach it "
+                           "could stream, stop and reconfigure the glove. Give --token-file (and --tls-cert/--tls-key), "
+                           "or --insecure-public to accept that")  # fmt: skip
+        print(f"fsglove serve: warning: serving on {args.bind} with no token: any host that can reach this port can "
+              "stream, stop and reconfigure the glove", file=sys.stderr)  # fmt: skip
     source = _open_source(args)
+    if args.config:
+        try:
+            _check_ports(source)
+        except CommandFailed:
+            source.close()
+            raise
     factory = None
     if args.config:
         from fsglove_sdk.driver.source import SerialGloveSource
@@ -62,9 +91,12 @@ def run(args: argparse.Namespace) -> int:
             source_factory=factory,
         )
         server.start()
-    except (ValueError, OSError, RuntimeError) as exc:
+    except ValueError as exc:
         source.close()
         raise CliError(str(exc)) from None
+    except (OSError, RuntimeError) as exc:
+        source.close()
+        raise CommandFailed(str(exc)) from None
 
     done = threading.Event()
 
@@ -101,6 +133,25 @@ def _open_source(args: argparse.Namespace):
         return open_source(args.source)
     except (PluginError, ValueError, OSError) as exc:
         raise CliError(str(exc)) from None
+
+
+def _check_ports(source, timeout_s: float = 2.0) -> None:
+    """``CommandFailed`` naming every configured serial port that cannot be opened."""
+    import time
+
+    from fsglove_sdk.cli.main import CommandFailed
+
+    imus = {p.imu for p in source.config.ports}
+    deadline = time.monotonic() + timeout_s
+    while True:
+        health = [h for h in source.health() if h.imu in imus]
+        failed = [h for h in health if not h.connected and h.last_error.startswith("cannot open")]
+        if failed or all(h.connected for h in health) or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    if failed:
+        detail = "; ".join(f"IMU {h.imu}: {h.last_error}" for h in failed[:4]) + (" ..." if len(failed) > 4 else "")
+        raise CommandFailed(f"{len(failed)} of {len(imus)} serial ports of {source.config.source} cannot be opened: {detail}")
 
 
 def _read(path: str) -> bytes:

@@ -222,6 +222,7 @@ class GrpcGloveSource(Source):
         self._client: GloveClient | None = None
         self._call: grpc.Call | None = None
         self._session = 0
+        self._identity: tuple[str, HandSide | None] | None = None  # (glove id, hand) of the first server
         self._last: tuple[int, int, int] | None = None  # (session, seq, local frame time)
         self._reconnected = False
         self._period_ns = 0.0
@@ -326,6 +327,13 @@ class GrpcGloveSource(Source):
             reason = "server ended the stream"
             try:
                 info = client.info()
+                identity = (info.glove_id, info.hand)
+                if info.glove_id and info.hand is not None:  # a server reports them once its first frame is in
+                    if self._identity is not None and identity != self._identity:
+                        raise TransportError(f"grpc://{self.target}: a different glove answers at this address (was "
+                                             f"{_glove_name(self._identity)}, now {_glove_name(identity)}); its frames "
+                                             "are not mixed into this stream: reconnect to use it")  # fmt: skip
+                    self._identity = identity
                 if info.session_id != self._session:
                     self.clock = ClockOffsetEstimator()
                     self._session = info.session_id
@@ -349,7 +357,10 @@ class GrpcGloveSource(Source):
                 if code in _FATAL:
                     self._fail(TransportError(f"grpc://{self.target}: refused ({code.name}): {exc.details()}"))
                     break
-                reason = f"{code.name}: {exc.details()}"
+                reason = f"{code.name}: {exc.details()}" + _tls_hint(self._tls, exc.details() or "")
+            except TransportError as exc:
+                self._fail(exc)
+                break
             finally:
                 self._connected.clear()
                 self._client = None
@@ -423,6 +434,12 @@ class GrpcGloveSource(Source):
         shift = self.clock.offset_at(t_recv)
         glove_id = batch.glove_id or info.glove_id or "glove"
         hand = PB_TO_HAND.get(batch.hand) or info.hand or HandSide.RIGHT
+        if self._identity is None:
+            self._identity = (glove_id, hand)
+        elif (glove_id, hand) != self._identity:
+            raise TransportError(f"grpc://{self.target}: a different glove answers at this address (was "
+                                 f"{_glove_name(self._identity)}, now {_glove_name((glove_id, hand))}); its frames are "
+                                 "not mixed into this stream: reconnect to use it")  # fmt: skip
         for msg in batch.frames:
             try:
                 frame = frame_from_message(msg, glove_id, hand, shift)
@@ -473,6 +490,20 @@ class GrpcGloveSource(Source):
     def _fail(self, error: TransportError) -> None:
         log.error("%s", error)
         self._queue.close(error)
+
+
+def _glove_name(identity: tuple[str, HandSide | None]) -> str:
+    glove_id, hand = identity
+    return f"{hand.value if hand else 'unknown'}-hand glove {glove_id or '(no id)'!r}"
+
+
+def _tls_hint(tls: bool, details: str) -> str:
+    """What a TLS/plaintext mismatch looks like from this side, said in words."""
+    if tls and "WRONG_VERSION_NUMBER" in details:
+        return " (the server does not speak TLS: connect without tls/ca, or start it with --tls-cert/--tls-key)"
+    if not tls and "Socket closed" in details:
+        return " (if the server uses TLS, connect with ?ca=CERT.pem or ?tls=1)"
+    return ""
 
 
 class _Prepended:

@@ -61,6 +61,58 @@ KEEPALIVE_OPTIONS = (
 )
 """HTTP/2 pings every 10 s so a vanished Wi-Fi peer is noticed within ~15 s."""
 
+EXCLUSIVE_PORT = (("grpc.so_reuseport", 0),)
+"""gRPC turns SO_REUSEPORT on by default: a second server on the port would then start and take half the clients."""
+
+
+def parse_bind(bind: str) -> tuple[str, int]:
+    """``(host, port)`` of ``host:port`` (``[v6]:port`` too); ``ValueError`` naming what is wrong."""
+    host, sep, port_text = bind.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"bind address {bind!r}: expected host:port, e.g. 127.0.0.1:50051")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"bind address {bind!r}: port {port_text!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"bind address {bind!r}: port {port} is outside 0..65535")
+    return host.strip("[]"), port
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is reachable only from this machine."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_tls_pair(cert: bytes, key: bytes) -> None:
+    """``ValueError`` saying precisely what is wrong with a PEM certificate chain and private key."""
+    import ssl
+    import tempfile
+
+    if b"-----BEGIN CERTIFICATE-----" not in cert:
+        raise ValueError("TLS certificate: not a PEM certificate (no 'BEGIN CERTIFICATE' block)")
+    if b"PRIVATE KEY-----" not in key:
+        raise ValueError("TLS key: not a PEM private key (no 'BEGIN ... PRIVATE KEY' block)")
+    with tempfile.TemporaryDirectory() as folder:
+        cert_path, key_path = os.path.join(folder, "cert.pem"), os.path.join(folder, "key.pem")
+        for path, data in ((cert_path, cert), (key_path, key)):
+            with open(os.open(path, os.O_WRONLY | os.O_CREAT, 0o600), "wb") as fh:
+                fh.write(data)
+        context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        try:
+            context.load_cert_chain(cert_path, key_path, password=lambda: b"")
+        except ssl.SSLError as exc:
+            if exc.reason == "KEY_VALUES_MISMATCH":
+                raise ValueError("TLS key does not match the certificate (they are not one key pair)") from None
+            raise ValueError(f"TLS certificate or key unreadable ({exc.reason or exc}); an encrypted key is not supported") from None
+
 _WAIT_S = 0.25
 """How long a stream handler waits for frames before rechecking that its client is alive."""
 
@@ -240,21 +292,28 @@ class GloveServer:
 
     def start(self) -> "GloveServer":
         """Bind, start serving and start the pump thread. Raises ``OSError`` when the address is unusable."""
+        host, _ = parse_bind(self.bind)
+        if self._tls is not None:
+            check_tls_pair(self._tls[0], self._tls[1])
         interceptors = [_TokenInterceptor(self._token)] if self._token is not None else []
         server = grpc.server(
             futures.ThreadPoolExecutor(max_workers=self._max_clients + 8, thread_name_prefix="fsglove-rpc"),
             handlers=[_handlers(self)],
             interceptors=interceptors,
-            options=list(KEEPALIVE_OPTIONS),
+            options=[*KEEPALIVE_OPTIONS, *EXCLUSIVE_PORT],
             maximum_concurrent_rpcs=self._max_clients + 8,
         )
-        if self._tls is not None:
-            creds = grpc.ssl_server_credentials([(self._tls[1], self._tls[0])])
-            port = server.add_secure_port(self.bind, creds)
-        else:
-            port = server.add_insecure_port(self.bind)
+        try:
+            if self._tls is not None:
+                creds = grpc.ssl_server_credentials([(self._tls[1], self._tls[0])])
+                port = server.add_secure_port(self.bind, creds)
+            else:
+                port = server.add_insecure_port(self.bind)
+        except RuntimeError:  # newer grpcio raises where older ones returned 0
+            port = 0
         if port == 0:
-            raise OSError(f"cannot listen on {self.bind!r} (address in use or not local)")
+            raise OSError(f"cannot listen on {self.bind}: the port is in use (another fsglove serve?) "
+                          f"or {host} is not an address of this machine")  # fmt: skip
         self.port = port
         self._server = server
         server.start()
