@@ -186,4 +186,43 @@ def test_unreachable_server_is_retried_not_fatal():
     src = FsgloveV0Source("127.0.0.1:1", reconnect_min_s=0.05, reconnect_max_s=0.1)
     time.sleep(0.6)
     src.close()
-    assert src.counters.reconnects >= 2 and "UNAVAILABLE" in src.counters.last_error
+    assert src.counters.failed_attempts >= 2 and src.counters.reconnects == 0 and "UNAVAILABLE" in src.counters.last_error
+
+
+def test_health_reports_rate_and_failed_attempts_are_not_reconnects(hand_server):
+    fake, port = hand_server
+    with FsgloveV0Source(f"127.0.0.1:{port}") as src:
+        _take(src, 60)
+        health = src.health()
+    assert all(40 < h.rate_hz < 200 for h in health)  # the fake sends ~100 Hz (10 ms sleeps on a busy machine)
+    assert all(h.gaps == 0 and h.reconnects == 0 for h in health)
+    unreachable = FsgloveV0Source("127.0.0.1:1", reconnect_min_s=0.05, reconnect_max_s=0.1)
+    time.sleep(0.5)
+    unreachable.close()
+    assert unreachable.counters.failed_attempts >= 2 and unreachable.counters.reconnects == 0
+
+
+def test_lost_frames_and_outages_are_gaps_with_the_servers_sequence(hand_server):
+    fake, port = hand_server
+    with FsgloveV0Source(f"127.0.0.1:{port}", reconnect_min_s=0.05) as src:
+        first = _take(src, 10)
+        fake.seq += 7  # seven frames lost at the server
+        after_loss = _take(src, 5)
+        fake.paused = True
+        time.sleep(0.9)  # an outage: the server's no-data timeout ends the stream
+        fake.paused = False
+        after_outage = _take(src, 5)
+        fake.seq = 0  # the server restarted: its counter starts over
+        after_restart = _take(src, 5)
+        gaps = list(src.gaps)
+        health = src.health()
+    seqs = [f.seq for f in first + after_loss + after_outage + after_restart]
+    assert all(b > a for a, b in zip(seqs, seqs[1:]))  # never back, never repeated
+    reasons = [g.reason for g in gaps]
+    assert reasons[0] == "sequence" and gaps[0].missing == 7 and gaps[0].next_seq - gaps[0].after_seq == 8
+    assert "stall" in reasons or "reconnect" in reasons
+    stall = next(g for g in gaps if g.reason in ("stall", "reconnect"))
+    assert stall.end_ns - stall.start_ns > 500_000_000  # the outage's length is in the gap
+    assert reasons[-1] == "server_restart"
+    assert all(h.gaps >= 7 for h in health)  # every IMU lost the seven samples
+    assert src.counters.last_error == ""  # data flows again: the stream's error is cleared

@@ -11,6 +11,17 @@ Times: ``sys_ticks`` is the Pi's wall clock (Unix ns). It is mapped onto this
 process's ``time.monotonic_ns`` clock with a one-way offset estimate (sliding
 minimum of receive minus send), so frame and sample host times are local. The
 HI229 millisecond timestamps become ``device_time_ns``.
+
+Sequence: a frame's ``seq`` follows the server's packet ``seq`` (moved past
+the previous run's when the server restarts and its counter starts over), so lost
+frames leave a hole. Every hole is a ``StreamGap`` in ``gaps`` (as the gRPC
+source reports them): ``"sequence"`` (frames lost in flight), ``"reconnect"``
+(across a stream that ended or a connection that failed), ``"server_restart"``
+(the server's counter went back; ``missing`` estimated from time), ``"stall"``
+(no frame for several periods although the counter did not move). Health
+carries each IMU's recent rate and its lost samples (``gaps``); ``reconnects``
+counts streams re-established after a failure, not failed attempts
+(``counters.failed_attempts``), and ``last_error`` is cleared once data flows again.
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ import math
 import re
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from urllib.parse import parse_qs, urlsplit
@@ -32,6 +44,7 @@ from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.transport._gen.fsglove_v0 import imu_packet_pb2 as v0
 from fsglove_sdk.transport._gen.fsglove_v0 import imu_packet_pb2_grpc as v0_grpc
+from fsglove_sdk.transport.client_source import StreamGap
 from fsglove_sdk.transport.clock import OneWayOffsetEstimator
 from fsglove_sdk.transport.convert import QUAT_NORM_TOL
 
@@ -41,6 +54,12 @@ DEFAULT_PORT = 18890
 
 STALE_LIMIT_NS = 200_000_000
 """Age past which a carried-over IMU value is MISSING rather than STALE (as the synchronizer's default)."""
+
+STALL_PERIODS = 5
+"""A frame arriving this many periods after the previous one, with no sequence step missing, is a stall gap."""
+
+RATE_WINDOW_NS = 1_000_000_000
+"""Window of the per-IMU rate in health, ns."""
 
 _KEY = re.compile(r"imu_(\d+)\Z")
 
@@ -108,7 +127,17 @@ class V0Counters:
     fifo_arms: int = 0
     stream_restarts: int = 0
     reconnects: int = 0
+    failed_attempts: int = 0
+    repeated_frames: int = 0
     last_error: str = ""
+
+
+def _rate_hz(times: deque[int], now_ns: int) -> float:
+    """Samples per second over the last ``RATE_WINDOW_NS`` of host receive times."""
+    recent = [t for t in times if now_ns - t <= RATE_WINDOW_NS]
+    if len(recent) < 2:
+        return 0.0
+    return (len(recent) - 1) * 1e9 / max(recent[-1] - recent[0], 1)
 
 
 class FsgloveV0Source(Source):
@@ -146,7 +175,13 @@ class FsgloveV0Source(Source):
         self.offset = OneWayOffsetEstimator()
         self._last: list[ImuSample | None] = [None] * NUM_IMUS
         self._seen = np.zeros(NUM_IMUS, dtype=np.int64)
-        self._seq = 0
+        self._lost = np.zeros(NUM_IMUS, dtype=np.int64)
+        self._recent: list[deque[int]] = [deque(maxlen=512) for _ in range(NUM_IMUS)]
+        self.gaps: list[StreamGap] = []
+        """Holes in the frame sequence, oldest first."""
+        self._last_frame: tuple[int, int, int] | None = None  # (server seq, frame seq, frame time ns)
+        self._period_ns = 0.0
+        self._interrupted = False  # a stream ended or failed since the last frame
         self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames)
         self._closed = threading.Event()
         self._connected = threading.Event()
@@ -191,13 +226,16 @@ class FsgloveV0Source(Source):
     def health(self) -> list[ImuHealth]:
         """Per-IMU counts as seen through the original server (it reports no port errors)."""
         out = []
+        now = time.monotonic_ns()
         for k in range(NUM_IMUS):
             s = self._last[k]
             out.append(
                 ImuHealth(
                     imu=k,
                     port=f"{self.target}/imu_{k}",
+                    rate_hz=_rate_hz(self._recent[k], now),
                     frames=int(self._seen[k]),
+                    gaps=int(self._lost[k]),
                     last_seen_ns=s.host_time_ns if s is not None else 0,
                     connected=self.connected and s is not None,
                     reconnects=self.counters.reconnects,
@@ -220,6 +258,7 @@ class FsgloveV0Source(Source):
 
     def _run(self) -> None:
         delay = self._reconnect[0]
+        failed = False  # the last attempt failed or gave nothing: data flowing again is a reconnect
         while not self._closed.is_set():
             channel = grpc.insecure_channel(self.target, options=[("grpc.keepalive_time_ms", 10_000)])
             stub = v0_grpc.IMUPacketServiceStub(channel)
@@ -233,6 +272,10 @@ class FsgloveV0Source(Source):
                 self._connected.set()
                 before = self.counters.responses
                 for resp in call:
+                    if failed:
+                        failed = False
+                        self.counters.reconnects += 1
+                        self.counters.last_error = ""
                     self._on_response(resp)
                     delay = self._reconnect[0]
                 # The server's no-data timeout or idle stop: re-arm and reopen at once,
@@ -246,7 +289,7 @@ class FsgloveV0Source(Source):
                 if self._closed.is_set() or code == grpc.StatusCode.CANCELLED:
                     break
                 unreachable = True
-                self.counters.reconnects += 1
+                self.counters.failed_attempts += 1
                 self.counters.last_error = f"{code.name}: {exc.details()}"
             except V0PacketError as exc:
                 unreachable = True
@@ -254,8 +297,10 @@ class FsgloveV0Source(Source):
             finally:
                 self._connected.clear()
                 self._call = None
+                self._interrupted = True
                 channel.close()
             if unreachable and not self._closed.is_set():
+                failed = True
                 log.warning("fsglove-v0://%s: %s; retrying in %.2f s", self.target, self.counters.last_error, delay)
                 self._closed.wait(delay)
                 delay = min(delay * 2.0, self._reconnect[1])
@@ -301,9 +346,16 @@ class FsgloveV0Source(Source):
                 self.counters.last_error = f"packet {key!r}: IMU {s.imu} twice in one frame"
                 continue
             fresh[s.imu] = True
+            prev = self._last[s.imu]
+            if prev is not None and s.seq > prev.seq + 1:
+                self._lost[s.imu] += s.seq - prev.seq - 1
             self._last[s.imu] = s
             self._seen[s.imu] += 1
+            self._recent[s.imu].append(s.host_time_ns)
         if not fresh.any():
+            return None
+        seq = self._sequence(max(self._last[k].seq for k in np.flatnonzero(fresh)), frame_time)
+        if seq is None:
             return None
         samples: list[ImuSample | None] = []
         age = np.full(NUM_IMUS, -1, dtype=np.int64)
@@ -318,10 +370,39 @@ class FsgloveV0Source(Source):
                 age[k] = 0
             samples.append(s)
         # The HI229 clocks are per IMU and the original server reports no offset for them: 0 = unknown.
-        frame = GloveFrame(frame_time, samples, fresh, age, self.hand, self.glove_id, self._seq, clock_offset_ns=0)
-        self._seq += 1
+        frame = GloveFrame(frame_time, samples, fresh, age, self.hand, self.glove_id, seq, clock_offset_ns=0)
         self.counters.frames += 1
         return frame
+
+    def _sequence(self, server_seq: int, frame_time: int) -> int | None:
+        """The frame's ``seq`` from the server's, recording a ``StreamGap`` for every hole; ``None``: a repeat."""
+        interrupted, self._interrupted = self._interrupted, False
+        last = self._last_frame
+        if last is None:
+            self._last_frame = (server_seq, server_seq, frame_time)
+            return server_seq
+        last_server, last_seq, last_time = last
+        period = self._period_ns
+        if server_seq == last_server:
+            self.counters.repeated_frames += 1
+            return None
+        if server_seq > last_server:
+            missing = server_seq - last_server - 1
+            reason = "reconnect" if interrupted else "sequence"
+            if missing == 0 and period and frame_time - last_time > STALL_PERIODS * period:
+                reason = "stall"
+        else:
+            # The server's counter started over: it restarted. What was lost is estimated from time.
+            missing = max(0, int(round((frame_time - last_time) / period)) - 1) if period else 0
+            reason = "server_restart"
+        seq = last_seq + missing + 1
+        if missing > 0 or reason in ("stall", "server_restart"):
+            self.gaps.append(StreamGap(reason, last_seq, seq, missing, last_time, frame_time))
+        elif last_time < frame_time < last_time + 1_000_000_000:
+            dt = frame_time - last_time
+            self._period_ns = dt if period == 0.0 else 0.95 * period + 0.05 * dt
+        self._last_frame = (server_seq, seq, frame_time)
+        return seq
 
     def _put(self, frame: GloveFrame) -> None:
         self._queue.put(frame)
