@@ -16,7 +16,10 @@ whose IMUs all run at the same nominal rate:
 * A frame is emitted as soon as every live IMU has contributed. A newer
   complete frame releases the older ones (a port delivers in order, so what
   they lack was lost). Otherwise a frame waits until ``flush(now)`` finds its
-  deadline ``frame time + slop + latency`` passed; call ``flush`` periodically.
+  deadline ``frame time + slop + wait`` passed; call ``flush`` periodically.
+  ``wait`` is ``latency`` or, when samples are delivered later than that (a busy
+  host delays the reader threads), the recent worst delivery delay, capped at
+  ``max_latency``: a persistent delay costs latency, not data.
 * An IMU with no sample in a frame is marked not fresh and carries its last
   value and age; once that age passes ``stale_limit`` its status is MISSING,
   and it no longer holds frames back.
@@ -106,7 +109,8 @@ class ImuSynchronizer:
         stale_limit_ns: Age past which a held value is MISSING rather than STALE, ns.
         hand: Hand the glove is on (copied to frames).
         glove_id: Glove id (copied to frames).
-        latency_ns: Extra wait past ``frame time + slop`` before emitting an incomplete frame, ns.
+        latency_ns: Least extra wait past ``frame time + slop`` before emitting an incomplete frame, ns.
+        max_latency_ns: Most that wait grows to while samples are delivered late, ns.
         imus: IMU indices that are expected (those with a port); default all 16.
     """
 
@@ -119,6 +123,7 @@ class ImuSynchronizer:
         glove_id: str = "glove",
         *,
         latency_ns: int = 2_000_000,
+        max_latency_ns: int = 50_000_000,
         imus: "list[int] | tuple[int, ...] | None" = None,
     ) -> None:
         if rate_hz <= 0:
@@ -136,6 +141,7 @@ class ImuSynchronizer:
         self.slop_ns = int(slop_ns)
         self.stale_limit_ns = int(stale_limit_ns)
         self.latency_ns = int(latency_ns)
+        self.max_latency_ns = max(int(max_latency_ns), self.latency_ns)
         self.hand = HandSide.parse(hand)
         self.glove_id = glove_id
         self.imus = expected
@@ -156,7 +162,9 @@ class ImuSynchronizer:
 
         self._half = period // 2
         self._wait = self.slop_ns + self.latency_ns
-        self._horizon = self.stale_limit_ns + period + self._wait
+        self._horizon = self.stale_limit_ns + period + self.slop_ns + self.max_latency_ns
+        self._delivery = 0
+        self._delivery_leak = max(1, period // 256)
         self._acquire_ns = self.slop_ns / 2
         self._phase_sum = 0
         self._phase_n = 0
@@ -190,6 +198,11 @@ class ImuSynchronizer:
             "gap_frames": self.gap_frames,
         }
 
+    @property
+    def wait_ns(self) -> int:
+        """What an incomplete frame currently waits past its time: slop plus the (adaptive) latency, ns."""
+        return self._wait
+
     def clock_offsets_ns(self) -> list[int | None]:
         """Per IMU, the estimated ``host - device`` clock offset, ns (``None`` until seen)."""
         return list(self._offset)
@@ -207,6 +220,11 @@ class ImuSynchronizer:
             self.duplicates += 1
             return []
         key = dev + self._track_offset(k, sample.host_time_ns - dev)
+        # Delivery delay: receipt after the key (the latency floor). A decaying maximum of it
+        # sets how long incomplete frames wait.
+        delivery = max(sample.host_time_ns - key, self._delivery - self._delivery_leak)
+        self._delivery = delivery
+        self._wait = self.slop_ns + min(max(self.latency_ns, delivery), self.max_latency_ns)
         out: list[GloveFrame] = []
         if self._anchored and key - self._next_time > self._horizon:
             # Nothing for longer than the stale limit and no flush() since: catch up, then re-anchor.
@@ -339,6 +357,8 @@ class ImuSynchronizer:
         if pending is None or not pending.have:
             self._next_time = t + self.period_ns
             self._record_gap(t, seq)
+            # Samples that missed every slot still say where the grid should be.
+            self._follow_phase()
             return None
         samples: list[ImuSample | None] = [None] * NUM_IMUS
         fresh = np.zeros(NUM_IMUS, dtype=bool)
@@ -392,6 +412,11 @@ class ImuSynchronizer:
         )
         self.frames_emitted += 1
         self._next_time = t + self.period_ns
+        self._follow_phase()
+        return frame
+
+    def _follow_phase(self) -> None:
+        """Move the next slot's time toward the mean arrival offset of the samples since the last slot."""
         if self._phase_n:
             error = self._phase_sum / self._phase_n
             # Small errors are jitter: follow slowly. An error past half the slop means the
@@ -400,7 +425,6 @@ class ImuSynchronizer:
             self._next_time += int(gain * error)
             self._phase_sum = 0
             self._phase_n = 0
-        return frame
 
     def _record_gap(self, t: int, seq: int) -> None:
         self.gap_frames += 1

@@ -350,3 +350,33 @@ def test_stale_age_is_never_negative_for_a_late_delivered_sample():
     assert frames
     assert all((f.age_ns[f.fresh] == 0).all() and (f.age_ns[~f.fresh] >= -1).all() for f in frames)
     assert any(not f.fresh[5] for f in frames)
+
+
+def test_recurring_reader_stalls_raise_the_wait_instead_of_losing_data():
+    """Every 10th tick the reader stalls 25 ms, then delivers its backlog at once (a busy host).
+
+    The first stall costs data (its frames are past their deadline: gaps, late samples); the
+    wait then follows the delivery delay, so the later stalls cost latency only.
+    """
+    sync = make_sync()
+    stall = 25_000_000
+    deliveries = []
+    for n in range(100):
+        first = n - n % 10
+        at = T0 + first * P + stall if n % 10 < 3 else T0 + n * P
+        deliveries += [(at + k, sample(k, n, host=at + k)) for k in range(NUM_IMUS)]
+    deliveries.sort(key=lambda d: d[0])
+    frames, i = [], 0
+    for now in range(T0, T0 + 101 * P, 1_000_000):
+        while i < len(deliveries) and deliveries[i][0] <= now:
+            frames += sync.push(deliveries[i][1])
+            i += 1
+        frames += sync.flush(now)
+    after_first = [f for f in frames if f.seq >= 20]
+    seqs = [f.seq for f in after_first]
+    assert seqs == list(range(20, 20 + len(seqs))) and len(seqs) >= 75, seqs  # no gap after the first stall
+    assert all(f.fresh.all() for f in after_first)
+    assert sync.late_dropped > 0  # the first stall, before the wait had grown
+    assert SLOP + stall // 2 <= sync.wait_ns <= SLOP + sync.max_latency_ns
+    times = [f.frame_time_ns for f in frames]
+    assert all(b > a for a, b in zip(times, times[1:]))
