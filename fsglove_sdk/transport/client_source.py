@@ -440,6 +440,7 @@ class GrpcGloveSource(Source):
             raise TransportError(f"grpc://{self.target}: a different glove answers at this address (was "
                                  f"{_glove_name(self._identity)}, now {_glove_name((glove_id, hand))}); its frames are "
                                  "not mixed into this stream: reconnect to use it")  # fmt: skip
+        refused = 0
         for msg in batch.frames:
             try:
                 frame = frame_from_message(msg, glove_id, hand, shift)
@@ -447,8 +448,10 @@ class GrpcGloveSource(Source):
                 c.rejected += 1
                 c.last_error = str(exc)
                 log.warning("grpc://%s: rejected frame: %s", self.target, exc)
+                refused += 1
                 continue
             if not self._check_order(batch.session_id, frame, info):
+                refused += 1
                 continue
             c.frames += 1
             self.frame_latency.add(t_recv - frame.frame_time_ns)
@@ -456,6 +459,8 @@ class GrpcGloveSource(Source):
             if fresh:
                 self.sample_latency.add(t_recv - min(fresh))
             self._put(frame)
+        if refused and self._credit is not None:
+            self._credit.grant(refused)  # no consumer will take these: their credit comes back now
         return sub_dropped
 
     def _check_order(self, session: int, frame: GloveFrame, info: RemoteInfo) -> bool:
