@@ -43,6 +43,12 @@ The time contract (what every consumer may rely on, DESIGN §12):
 
 When every IMU has been silent for ``stale_limit`` the grid pauses and re-anchors
 on the next sample.
+
+Two ways in, one policy: ``push(ImuSample)`` / ``flush`` return ``GloveFrame``s;
+``push_item`` / ``flush_packed`` take a raw HI229 IMUSOL item and return
+``PackedFrame``s, which hold the items as they came off the wire (the glove
+server's path: no per-sample numpy arrays or sample objects, one frame's arrays
+built at once when a consumer asks for them). One synchronizer is fed one way.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuSample, ImuStatus
+from fsglove_sdk.protocol.hi229 import IMUSOL_DTYPE
 
 PHASE_GAIN = 0.1
 """Fraction of the mean arrival offset applied to the grid phase at each frame."""
@@ -87,6 +94,71 @@ class SyncGap:
     first_seq: int
 
 
+Entry = tuple
+"""One sample inside the synchronizer: ``(host_time_ns, device_time_ns, seq, payload, status)``;
+``payload`` is the ``ImuSample`` given to ``push`` or the raw IMUSOL item given to ``push_item``."""
+
+_STALE = int(ImuStatus.STALE)
+_MISSING = int(ImuStatus.MISSING)
+
+
+@dataclass(slots=True)
+class PackedFrame:
+    """A glove frame as the synchronizer closes it: one entry per IMU, arrays built on demand.
+
+    Attributes:
+        frame_time_ns / seq / clock_offset_ns / hand / glove_id: As in ``GloveFrame``.
+        entries: ``NUM_IMUS`` items; IMU ``k``'s sample as an ``Entry``
+            ``(host_time_ns, device_time_ns, seq, payload, status)``, or ``None`` (never seen).
+            A payload is an ``ImuSample`` (``push``) or a raw 76-byte HI229 IMUSOL item
+            (``push_item``: float32 acc g, gyro deg/s, mag µT, euler deg, quat w,x,y,z).
+        status: ``NUM_IMUS`` bytes, ``ImuStatus`` bits of each IMU in this frame.
+        fresh: Bit ``k`` set where IMU ``k``'s sample arrived for this frame.
+        age_ns: ``NUM_IMUS`` ints, frame time minus the sample's host time, ns; -1 never seen.
+    """
+
+    frame_time_ns: int
+    seq: int
+    clock_offset_ns: int
+    hand: HandSide
+    glove_id: str
+    entries: list
+    status: bytes
+    fresh: int
+    age_ns: list
+
+    def to_glove_frame(self) -> GloveFrame:
+        """The public ``GloveFrame`` (float64 arrays, one ``ImuSample`` per IMU seen)."""
+        entries = self.entries
+        status = self.status
+        fresh_bits = self.fresh
+        samples: list[ImuSample | None] = [None] * NUM_IMUS
+        raw = [k for k, e in enumerate(entries) if e is not None and type(e[3]) is bytes]
+        if raw:
+            data = np.frombuffer(b"".join(entries[k][3] for k in raw), IMUSOL_DTYPE)["data"].astype(np.float64)
+            for row, k in zip(data, raw):
+                host, dev, seq, _, _ = entries[k]
+                samples[k] = ImuSample(k, dev, host, seq, row[12:16], row[0:3], row[3:6], row[6:9], status[k])
+        for k, e in enumerate(entries):
+            if e is None or samples[k] is not None:
+                continue
+            s = e[3]
+            if fresh_bits >> k & 1:
+                samples[k] = s
+            else:
+                samples[k] = ImuSample(s.imu, s.device_time_ns, s.host_time_ns, s.seq, s.quat, s.acc, s.gyro, s.mag, status[k])
+        return GloveFrame(
+            frame_time_ns=self.frame_time_ns,
+            samples=samples,
+            fresh=np.array([fresh_bits >> k & 1 for k in range(NUM_IMUS)], dtype=bool),
+            age_ns=np.array(self.age_ns, dtype=np.int64),
+            hand=self.hand,
+            glove_id=self.glove_id,
+            seq=self.seq,
+            clock_offset_ns=self.clock_offset_ns,
+        )
+
+
 class _Pending:
     """A frame on the grid that has not been emitted yet."""
 
@@ -94,7 +166,7 @@ class _Pending:
 
     def __init__(self, needed: int) -> None:
         self.needed = needed
-        self.slots: list[ImuSample | None] = [None] * NUM_IMUS
+        self.slots: list[Entry | None] = [None] * NUM_IMUS
         self.dist: list[int] = [0] * NUM_IMUS
         self.have = 0
 
@@ -177,8 +249,8 @@ class ImuSynchronizer:
         self._last_any = 0
         self._pending: dict[int, _Pending] = {}
         self._last_seen: list[int | None] = [None] * NUM_IMUS
-        self._held: list[ImuSample | None] = [None] * NUM_IMUS
-        self._loose: list[ImuSample | None] = [None] * NUM_IMUS
+        self._held: list[Entry | None] = [None] * NUM_IMUS
+        self._loose: list[Entry | None] = [None] * NUM_IMUS
         self._recent_dev: list[deque[int]] = [deque(maxlen=_DUP_HISTORY) for _ in range(NUM_IMUS)]
         self._offset: list[int | None] = [None] * NUM_IMUS
         self._offset_leak = max(1, period // 100)
@@ -209,23 +281,50 @@ class ImuSynchronizer:
 
     def push(self, sample: ImuSample) -> list[GloveFrame]:
         """Add one sample; return the frames it completed or made due (oldest first)."""
+        out: list[PackedFrame] = []
+        dev = sample.device_time_ns
+        self._push(sample.imu, dev, (sample.host_time_ns, dev, sample.seq, sample, int(sample.status)), out)
+        return [f.to_glove_frame() for f in out]
+
+    def push_item(self, k: int, device_time_ns: int, host_time_ns: int, seq: int, item: bytes) -> list[PackedFrame]:
+        """Add IMU ``k``'s sample given as its raw 76-byte IMUSOL ``item``; return the frames it closed.
+
+        ``device_time_ns`` is the item's unwrapped timestamp, ``host_time_ns`` its receive
+        time, ``seq`` its per-port sequence number; the item must carry a finite quaternion.
+        """
+        out: list[PackedFrame] = []
+        self._push(k, device_time_ns, (host_time_ns, device_time_ns, seq, item, 0), out)
+        return out
+
+    def flush(self, now_ns: int) -> list[GloveFrame]:
+        """Emit the frames whose deadline is before ``now_ns`` (host clock, ns), oldest first."""
+        return [f.to_glove_frame() for f in self.flush_packed(now_ns)]
+
+    def flush_packed(self, now_ns: int) -> list[PackedFrame]:
+        """``flush`` returning ``PackedFrame``s."""
+        out: list[PackedFrame] = []
+        if self._anchored:
+            self._emit_due(now_ns, out)
+        return out
+
+    def _push(self, k: int, dev: int, entry: Entry, out: list[PackedFrame]) -> None:
         self.samples_in += 1
-        k = sample.imu
         if k not in self._expected_set:
             self.rejected += 1
-            return []
-        dev = sample.device_time_ns
+            return
         recent = self._recent_dev[k]
         if dev in recent:
             self.duplicates += 1
-            return []
-        key = dev + self._track_offset(k, sample.host_time_ns - dev)
+            return
+        host = entry[0]
+        key = dev + self._track_offset(k, host - dev)
         # Delivery delay: receipt after the key (the latency floor). A decaying maximum of it
         # sets how long incomplete frames wait.
-        delivery = max(sample.host_time_ns - key, self._delivery - self._delivery_leak)
+        delivery = self._delivery - self._delivery_leak
+        if host - key > delivery:
+            delivery = host - key
         self._delivery = delivery
         self._wait = self.slop_ns + min(max(self.latency_ns, delivery), self.max_latency_ns)
-        out: list[GloveFrame] = []
         if self._anchored and key - self._next_time > self._horizon:
             # Nothing for longer than the stale limit and no flush() since: catch up, then re-anchor.
             self._emit_due(key, out)
@@ -235,57 +334,50 @@ class ImuSynchronizer:
                 # Delivered after a stall, for a time already emitted or declared a gap:
                 # re-anchoring on it would step back in time.
                 self._count_late(k)
-                return out
+                return
             self._anchor(key)
 
+        period = self.period_ns
         d = key - self._next_time
-        i = (d + self._half) // self.period_ns
-        dd = d - i * self.period_ns
+        i = (d + self._half) // period
+        dd = d - i * period
         # Every sample, in the window or not, tells where the grid should be.
         self._phase_sum += dd
         self._phase_n += 1
         if i < 0:
             self._count_late(k)
-            return out
+            return
         recent.append(dev)
         last = self._last_seen[k]
         if last is None or key > last:
             self._last_seen[k] = key
         if key > self._last_any:
             self._last_any = key
-        if dd > self.slop_ns or dd < -self.slop_ns:
+        slop = self.slop_ns
+        if dd > slop or dd < -slop:
             self.outside_slop += 1
             loose = self._loose[k]
-            if loose is None or sample.host_time_ns > loose.host_time_ns:
-                self._loose[k] = sample
-            return out
+            if loose is None or host > loose[0]:
+                self._loose[k] = entry
+            return
 
         idx = self._next_idx + i
         frame = self._pending.get(idx)
         if frame is None:
-            frame = self._pending[idx] = _Pending(self._needed_mask(self._next_time + i * self.period_ns))
+            frame = self._pending[idx] = _Pending(self._needed_mask(self._next_time + i * period))
         bit = 1 << k
         if frame.have & bit:
             adist = dd if dd >= 0 else -dd
             old = frame.dist[k]
-            if adist >= (old if old >= 0 else -old):
-                self.superseded += 1
-                return out
             self.superseded += 1
+            if adist >= (old if old >= 0 else -old):
+                return
         else:
             frame.have |= bit
-        frame.slots[k] = sample
+        frame.slots[k] = entry
         frame.dist[k] = dd
         if frame.have & frame.needed == frame.needed:
             self._emit_ready(idx, out)
-        return out
-
-    def flush(self, now_ns: int) -> list[GloveFrame]:
-        """Emit the frames whose deadline is before ``now_ns`` (host clock, ns), oldest first."""
-        out: list[GloveFrame] = []
-        if self._anchored:
-            self._emit_due(now_ns, out)
-        return out
 
     def next_deadline_ns(self) -> int | None:
         """Host time (ns) past which ``flush`` emits the oldest pending frame; ``None`` while the grid is paused.
@@ -311,7 +403,7 @@ class ImuSynchronizer:
         self._phase_sum = 0
         self._phase_n = 0
 
-    def _emit_due(self, now: int, out: list[GloveFrame]) -> None:
+    def _emit_due(self, now: int, out: list[PackedFrame]) -> None:
         limit = self.stale_limit_ns + self.period_ns
         while self._anchored and self._next_time + self._wait < now:
             if self._next_idx not in self._pending and self._next_time - self._last_any > limit:
@@ -322,7 +414,7 @@ class ImuSynchronizer:
             if frame is not None:
                 out.append(frame)
 
-    def _emit_ready(self, idx: int, out: list[GloveFrame]) -> None:
+    def _emit_ready(self, idx: int, out: list[PackedFrame]) -> None:
         """Frame ``idx`` is complete: emit it and every older frame.
 
         An IMU missing from an older frame either contributed to frame ``idx``
@@ -346,7 +438,7 @@ class ImuSynchronizer:
                 mask |= 1 << k
         return mask
 
-    def _emit_next(self) -> GloveFrame | None:
+    def _emit_next(self) -> PackedFrame | None:
         """Close the oldest grid slot: its frame, or ``None`` when no sample reached it (a gap)."""
         t = self._next_time
         pending = self._pending.pop(self._next_idx, None)
@@ -360,56 +452,40 @@ class ImuSynchronizer:
             # Samples that missed every slot still say where the grid should be.
             self._follow_phase()
             return None
-        samples: list[ImuSample | None] = [None] * NUM_IMUS
-        fresh = np.zeros(NUM_IMUS, dtype=bool)
-        age = np.full(NUM_IMUS, -1, dtype=np.int64)
-        have = pending.have if pending is not None else 0
+        entries: list[Entry | None] = [None] * NUM_IMUS
+        status = bytearray(NUM_IMUS)
+        age = [-1] * NUM_IMUS
+        have = pending.have
+        slots = pending.slots
         held = self._held
         loose = self._loose
+        stale_limit = self.stale_limit_ns
         stale = 0
         for k in self.imus:
             if have >> k & 1:
-                s = pending.slots[k]
-                samples[k] = s
-                held[k] = s
-                fresh[k] = True
+                e = held[k] = entries[k] = slots[k]
+                status[k] = e[4]
                 age[k] = 0
                 continue
             stale += 1
             last = held[k]
             cand = loose[k]
-            if cand is not None and cand.host_time_ns <= t:
-                if last is None or cand.host_time_ns > last.host_time_ns:
+            if cand is not None and cand[0] <= t:
+                if last is None or cand[0] > last[0]:
                     last = held[k] = cand
                 loose[k] = None
             if last is None:
                 continue
             # A held sample delivered late can carry a receive time after this frame's time;
             # it is then the newest value there is, so its age is 0, never negative.
-            a = max(t - last.host_time_ns, 0)
+            a = t - last[0]
+            if a < 0:
+                a = 0
             age[k] = a
-            samples[k] = ImuSample(
-                imu=last.imu,
-                device_time_ns=last.device_time_ns,
-                host_time_ns=last.host_time_ns,
-                seq=last.seq,
-                quat=last.quat,
-                acc=last.acc,
-                gyro=last.gyro,
-                mag=last.mag,
-                status=ImuStatus.MISSING if a > self.stale_limit_ns else ImuStatus.STALE,
-            )
+            entries[k] = last
+            status[k] = _MISSING if a > stale_limit else _STALE
         self.stale_imu_slots += stale
-        frame = GloveFrame(
-            frame_time_ns=t,
-            samples=samples,
-            fresh=fresh,
-            age_ns=age,
-            hand=self.hand,
-            glove_id=self.glove_id,
-            seq=seq,
-            clock_offset_ns=self._frame_offset(),
-        )
+        frame = PackedFrame(t, seq, self._frame_offset(), self.hand, self.glove_id, entries, bytes(status), have, age)
         self.frames_emitted += 1
         self._next_time = t + self.period_ns
         self._follow_phase()
