@@ -46,8 +46,10 @@ from fsglove_sdk.rotations import quat_to_euler_xyz
 __all__ = [
     "GWSOL_HEADER_SIZE",
     "HEADER_SIZE",
+    "IMUSOL_DTYPE",
     "IMUSOL_FRAME_SIZE",
     "IMUSOL_SIZE",
+    "IMUSOL_TIME_QUAT",
     "MAX_GWSOL_NODES",
     "MAX_PAYLOAD",
     "SYNC",
@@ -93,7 +95,10 @@ _I16X3 = struct.Struct("<3h")
 _F32X4 = struct.Struct("<4f")
 _F32 = struct.Struct("<f")
 
-_IMUSOL_DTYPE = np.dtype(
+IMUSOL_TIME_QUAT = struct.Struct("<8xI48x4f")
+"""``unpack_from(item)`` of a raw 76-byte IMUSOL item → ``(timestamp_ms, w, x, y, z)``."""
+
+IMUSOL_DTYPE = np.dtype(
     [
         ("tag", "u1"),
         ("id", "u1"),
@@ -103,13 +108,16 @@ _IMUSOL_DTYPE = np.dtype(
         ("data", "<f4", (16,)),
     ]
 )
-assert _IMUSOL_DTYPE.itemsize == IMUSOL_SIZE == _IMUSOL.size
+"""One raw IMUSOL item as a numpy record; ``data`` is acc, gyro, mag, euler, quat (float32)."""
+assert IMUSOL_DTYPE.itemsize == IMUSOL_SIZE == _IMUSOL.size
 
 _ITEM_SIZE = {TAG_ID: 2, TAG_ACC: 7, TAG_GYRO: 7, TAG_MAG: 7, TAG_EULER: 7, TAG_QUAT: 17, TAG_PRESSURE: 5}
 _I16_MAX = 32767
 _IMUSOL_TAGS = (TAG_IMUSOL,)
 # CRC over the 4 header bytes depends only on the length, so it is computed once per length.
 _HEADER_CRC = tuple(binascii.crc_hqx(SYNC + length.to_bytes(2, "little"), 0) for length in range(MAX_PAYLOAD + 1))
+_IMUSOL_HEAD = SYNC + IMUSOL_SIZE.to_bytes(2, "little")
+_IMUSOL_HEAD_CRC = _HEADER_CRC[IMUSOL_SIZE]
 # Below this many IMUSOL items per feed() the per-item path beats numpy's call overhead.
 _SCALAR_MAX = 5
 # Bounds the temporary index array when one feed() carries megabytes.
@@ -227,6 +235,44 @@ class Hi229Decoder:
         """Append ``data`` to the stream and return the records of every frame it completes, in order."""
         buf = self._buf
         buf += data
+        imusol_at, others, off = self._scan(buf)
+        if len(imusol_at) > _SCALAR_MAX:
+            records = _imusol_records(buf, imusol_at)
+        else:
+            records = [_imusol_record(buf, at) for at in imusol_at]
+        del buf[:off]
+        if not others:
+            return records
+        return _merge(records, others)
+
+    def feed_items(self, data: bytes) -> "list[bytes | Hi229Record]":
+        """Like :meth:`feed`, but each IMUSOL comes back as its raw 76-byte item (tag included, ``bytes``).
+
+        The serial reader's path: at 100 Hz a read holds one 82-byte 0x91 frame, and
+        its item goes on to the synchronizer and the wire as bytes, never becoming
+        numpy arrays. Records of short items (0x90..0xF0) are :class:`Hi229Record`s,
+        in stream order with the items.
+        """
+        buf = self._buf
+        if (
+            not buf
+            and len(data) == IMUSOL_FRAME_SIZE
+            and data[:4] == _IMUSOL_HEAD
+            and data[6] == TAG_IMUSOL
+            and binascii.crc_hqx(data[HEADER_SIZE:], _IMUSOL_HEAD_CRC) == data[4] | data[5] << 8
+        ):
+            self.frames += 1
+            return [data[HEADER_SIZE:]]
+        buf += data
+        imusol_at, others, off = self._scan(buf)
+        items: list[bytes | Hi229Record] = [bytes(buf[at : at + IMUSOL_SIZE]) for at in imusol_at]
+        del buf[:off]
+        if not others:
+            return items
+        return _merge(items, others)  # type: ignore[arg-type]
+
+    def _scan(self, buf: bytearray) -> tuple[list[int], list[tuple[int, Hi229Record]], int]:
+        """Find the frames in ``buf``: IMUSOL item offsets, short-item records, bytes consumed."""
         n = len(buf)
         imusol_at: list[int] = []
         # (number of IMUSOL records before it, record) for records from short items.
@@ -272,18 +318,11 @@ class Hi229Decoder:
             else:
                 self._parse_payload(buf, start, end, imusol_at, others)
             off = end
-        if len(imusol_at) > _SCALAR_MAX:
-            records = _imusol_records(buf, imusol_at)
-        else:
-            records = [_imusol_record(buf, at) for at in imusol_at]
-        del buf[:off]
         self.frames += frames
         self.crc_errors += crc_errors
         self.bytes_skipped += skipped
         self.bad_length += bad_length
-        if not others:
-            return records
-        return _merge(records, others)
+        return imusol_at, others, off
 
     def _parse_payload(
         self,
@@ -380,7 +419,7 @@ def _imusol_records(buf: bytearray, imusol_at: list[int]) -> list[Hi229Record]:
     records: list[Hi229Record] = []
     for lo in range(0, len(imusol_at), _BATCH):
         starts = np.array(imusol_at[lo : lo + _BATCH])
-        items = raw[starts[:, None] + span].view(_IMUSOL_DTYPE)[:, 0]
+        items = raw[starts[:, None] + span].view(IMUSOL_DTYPE)[:, 0]
         data = items["data"].astype(np.float64)
         count = len(starts)
         records += map(
