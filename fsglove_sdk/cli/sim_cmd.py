@@ -6,6 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
+TRUTH_RETAIN_S = 10.0
+"""Seconds of simulator ground truth kept while ``fsglove sim`` runs."""
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
@@ -49,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
                                  duration_s=args.duration) for i, h in enumerate(hands)]  # fmt: skip
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    for glove in gloves:
+        # Nothing reads this command's ground truth: keep a short window so a long run stays flat in memory.
+        glove.ground_truth.retain(TRUTH_RETAIN_S)
     try:
         for glove in gloves:
             glove.start()

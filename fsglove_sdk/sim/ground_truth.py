@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,13 +51,21 @@ class GroundTruthFrame:
     events: np.ndarray
 
 
+_TRIM_BATCH = 256
+"""Expired records are dropped in batches of at least this many (amortises the list shift)."""
+
+
 class GroundTruth:
     """Thread-safe store of ``GroundTruthFrame`` records plus the wearing.
 
     The writer thread appends; readers take ``arrays()`` snapshots or ``lookup`` by time.
+    By default every record is kept (what scoring and ``save`` need). A long run whose
+    truth nobody reads (``fsglove sim``) sets a retention window with ``retain`` so
+    memory stays flat: records older than the newest by more than the window are dropped.
     """
 
-    def __init__(self, wearing: SimulatedWearing, hand: HandSide | str, rate_hz: float, port_imus: np.ndarray) -> None:
+    def __init__(self, wearing: SimulatedWearing, hand: HandSide | str, rate_hz: float, port_imus: np.ndarray,
+                 retain_s: float | None = None) -> None:  # fmt: skip
         self.wearing = wearing
         self.hand = HandSide.parse(hand)
         self.rate_hz = float(rate_hz)
@@ -64,12 +73,29 @@ class GroundTruth:
         self._lock = threading.Lock()
         self._records: list[GroundTruthFrame] = []
         self._times: list[int] = []
+        self._retain_ns: int | None = None
+        self.dropped = 0
+        """Records dropped by the retention window."""
+        self.retain(retain_s)
+
+    def retain(self, seconds: float | None) -> None:
+        """Keep only the last ``seconds`` of host time (``None``: keep everything)."""
+        if seconds is not None and not seconds > 0:
+            raise ValueError(f"ground truth retention must be > 0 s or None, got {seconds}")
+        with self._lock:
+            self._retain_ns = None if seconds is None else int(seconds * 1e9)
 
     def append(self, record: GroundTruthFrame) -> None:
         """Add one tick (ticks arrive in time order)."""
         with self._lock:
             self._records.append(record)
             self._times.append(record.host_time_ns)
+            if self._retain_ns is not None:
+                expired = bisect.bisect_left(self._times, record.host_time_ns - self._retain_ns)
+                if expired >= _TRIM_BATCH:
+                    del self._records[:expired]
+                    del self._times[:expired]
+                    self.dropped += expired
 
     def __len__(self) -> int:
         with self._lock:
