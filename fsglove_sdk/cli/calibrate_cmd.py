@@ -1,4 +1,11 @@
-"""``fsglove calibrate``: the guided calibration on any source, saved as a profile."""
+"""``fsglove calibrate``: the guided calibration on any source, saved as a profile.
+
+Besides the live bar, every change of step or state (waiting to get into position,
+holding, a hold rejected and why) is printed as its own line, so a log or a
+terminal without live updates shows what the session waits for. A session that
+does not finish before ``--timeout`` fails (exit 1) naming the step and the
+last reason it gave.
+"""
 
 from __future__ import annotations
 
@@ -27,12 +34,14 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.calibration.calibrate import CalibrationRefused, calibrate
     from fsglove_sdk.calibration.profile import save_profile
     from fsglove_sdk.calibration.session import CalibrationSession
-    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.cli.main import CliError, CommandFailed
     from fsglove_sdk.hand.measurements import HandMeasurements
     from fsglove_sdk.hand.resolve import load_hand_model
     from fsglove_sdk.registry import PluginError
     from fsglove_sdk.sources import open_source
 
+    if not args.timeout > 0:
+        raise CliError(f"--timeout must be > 0, got {args.timeout}")
     try:
         measurements = None
         if args.hand_length_mm or args.hand_breadth_mm:
@@ -47,17 +56,24 @@ def run(args: argparse.Namespace) -> int:
     session = CalibrationSession()
     deadline = time.monotonic() + args.timeout
     hand = None
+    log = _StateLog()
+    last_message = ""
     with source, Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[note]}"), console=console) as bar:
         task = bar.add_task("starting", total=1.0, note="")
         for frame in source.frames():
             hand = frame.hand
             progress = session.feed(frame)
-            bar.update(task, description=f"{progress.index + 1}/{len(session.steps)} {progress.step.name}",
-                       completed=progress.progress, note=progress.message[:90])  # fmt: skip
+            step = f"{progress.index + 1}/{len(session.steps)} {progress.step.name}"
+            bar.update(task, description=step, completed=progress.progress, note=progress.message[:90])
+            line = log.line(step, progress.state.value, progress.message, time.monotonic())
+            if line:
+                bar.console.print(line, markup=False, highlight=False)
+            last_message = progress.message
             if session.complete or time.monotonic() > deadline:
                 break
     if not session.complete:
-        raise CliError(f"calibration not finished: stopped at step {session.current.name!r} ({session.current.instruction})")
+        raise CommandFailed(f"calibration not finished after {args.timeout:g} s: stopped at step {session.current.name!r} "
+                            f"({session.current.instruction}); last: {last_message or 'no frame arrived'}")  # fmt: skip
     try:
         model = load_hand_model(hand, mano_dir=args.mano_dir)
         result = calibrate(session.capture, model, measurements=measurements, user=args.user, solve_shape=not args.no_shape)
@@ -72,3 +88,21 @@ def run(args: argparse.Namespace) -> int:
         f"compute {result.compute_ms:.0f} ms)"
     )
     return 0
+
+
+class _StateLog:
+    """One line per change of step, state or kind of message; a repeated message at most every ``repeat_s``."""
+
+    def __init__(self, repeat_s: float = 5.0) -> None:
+        self.repeat_s = repeat_s
+        self._last: tuple[str, str, str] | None = None
+        self._printed_at = float("-inf")
+
+    def line(self, step: str, state: str, message: str, now_s: float) -> str | None:
+        # The message's words without its numbers: "IMU 3 moved (84 deg/s)" and "(80 deg/s)" are one kind.
+        kind = "".join(ch for ch in message if not ch.isdigit() and ch not in ".-")
+        key = (step, state, kind)
+        if key == self._last and now_s - self._printed_at < self.repeat_s:
+            return None
+        self._last, self._printed_at = key, now_s
+        return f"[{step}] {state}: {message}"

@@ -89,4 +89,8 @@ def _one_line(text: str, limit: int = 500) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the imported module's main: under ``python -m`` this file is ``__main__``, and its own
+    # ``CliError`` would not be the class the commands import and raise.
+    from fsglove_sdk.cli.main import main as _main
+
+    sys.exit(_main())

@@ -44,8 +44,12 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.viewer.app import ViewerApp
     from fsglove_sdk.viewer.state import ViewerState
 
-    if args.fps <= 0:
+    if not args.fps > 0:
         raise CliError(f"--fps must be positive, got {args.fps}")
+    if not 0 <= args.port <= 65535:
+        raise CliError(f"--port {args.port} is outside 0..65535")
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration must be > 0, got {args.duration}")
     try:
         profile = load_profile(args.profile) if args.profile else None
         source = open_source(args.source)
