@@ -117,7 +117,8 @@ class NatNetTracker(Tracker):
         command_port: Server command port.
         multicast_group: Join this group for data (multicast servers); ``None`` for unicast.
         data_port: Data port of a multicast stream.
-        local_ip: Interface to bind and join on.
+        local_ip: Interface to bind and join on; by default loopback for a server on this machine,
+            every interface otherwise (replies come from the server's address, the only one listened to).
         connect_timeout_s: How long to wait for ``NAT_SERVERINFO``.
         scale: Factor from Motive's length unit to metres (1 when Motive streams metres).
         queue_size: Poses buffered for ``poses()``; the oldest are dropped beyond it (counted).
@@ -136,7 +137,7 @@ class NatNetTracker(Tracker):
         command_port: int = DEFAULT_COMMAND_PORT,
         multicast_group: str | None = None,
         data_port: int = DEFAULT_DATA_PORT,
-        local_ip: str = "0.0.0.0",
+        local_ip: str | None = None,
         connect_timeout_s: float = 2.0,
         scale: float = 1.0,
         queue_size: int = 4096,
@@ -148,6 +149,8 @@ class NatNetTracker(Tracker):
         except (OSError, UnicodeError) as exc:
             raise ValueError(f"natnet: cannot resolve server {server!r}: {exc}") from None
         self.server = (server, int(command_port))
+        if local_ip is None:
+            local_ip = "127.0.0.1" if self._server_ip.startswith("127.") and multicast_group is None else "0.0.0.0"
         self.multicast_group = multicast_group
         self.scale = float(scale)
         self._health = HealthCounter(f"natnet://{server}:{command_port}" + (f" (multicast {multicast_group})" if multicast_group else ""))
@@ -197,7 +200,7 @@ class NatNetTracker(Tracker):
         return cls(
             server=url.hostname or "127.0.0.1", command_port=port,
             multicast_group=kwargs.get("multicast") or None, data_port=kwargs.get("data_port", DEFAULT_DATA_PORT),
-            local_ip=kwargs.get("local", "0.0.0.0"), connect_timeout_s=kwargs.get("timeout", 2.0), scale=kwargs.get("scale", 1.0),
+            local_ip=kwargs.get("local"), connect_timeout_s=kwargs.get("timeout", 2.0), scale=kwargs.get("scale", 1.0),
         )  # type: ignore[arg-type]  # fmt: skip
 
     @property

@@ -161,3 +161,16 @@ def test_natnet_rejects_bad_ports_and_hosts():
         NatNetTracker("127.0.0.1", 70000)
     with pytest.raises(ValueError, match="cannot resolve server"):
         NatNetTracker("no-such-host.invalid", 1510)
+
+
+def test_natnet_binds_loopback_for_a_local_server():
+    server = _Server((4, 1))
+    t = threading.Thread(target=server.handshake)
+    t.start()
+    tracker = NatNetTracker("127.0.0.1", server.sock.getsockname()[1], connect_timeout_s=2.0)
+    t.join()
+    try:
+        assert tracker._command.getsockname()[0] == "127.0.0.1"
+    finally:
+        tracker.close()
+        server.sock.close()
