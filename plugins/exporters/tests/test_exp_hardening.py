@@ -174,3 +174,33 @@ def test_record_that_gets_nothing_fails_and_keeps_the_old_file(tmp_path, capsys)
     fresh = tmp_path / "fresh.mcap"
     assert main(["record", "--source", "grpc://127.0.0.1:1", "--duration", "1", str(fresh)]) == 1
     assert not fresh.exists()
+
+
+def test_a_message_with_an_impossible_number_is_skipped_not_a_crash(tmp_path, sim_right):
+    import json
+
+    from mcap.writer import Writer
+
+    from fsglove_exporters.codec import GLOVE_FRAME_SCHEMA, GLOVE_FRAME_SCHEMA_NAME, dumps, encode_glove_frame
+
+    path = tmp_path / "odd.mcap"
+    with open(path, "wb") as fh:
+        writer = Writer(fh)
+        writer.start()
+        schema = writer.register_schema(GLOVE_FRAME_SCHEMA_NAME, "jsonschema", json.dumps(GLOVE_FRAME_SCHEMA).encode())
+        channel = writer.register_channel("/glove/right/imu", "json", schema)
+        for i, frame in enumerate(sim_right.frames[:3]):
+            data = dumps(encode_glove_frame(frame))
+            if i == 1:  # a 400-digit integer where a quaternion component goes, and JSON nested 100k deep
+                obj = json.loads(data)
+                obj["samples"][0]["quat"][0] = 10**400
+                data = json.dumps(obj).encode()
+            writer.add_message(channel, log_time=i, data=data, publish_time=i, sequence=i)
+        writer.add_message(channel, log_time=3, data=b"[" * 100_000 + b"]" * 100_000, publish_time=3, sequence=3)
+        writer.finish()
+    recording = Recording(path)
+    assert [f.seq for f in recording.glove_frames()] == [sim_right.frames[0].seq, sim_right.frames[2].seq]
+    reasons = recording.skipped_messages
+    assert len(reasons) == 2 and "too large for a float" in reasons[0] and "nested too deeply" in reasons[1]
+    with pytest.raises(RecordingError, match="too large for a float"):
+        list(Recording(path, strict=True).messages())
