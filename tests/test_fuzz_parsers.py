@@ -79,8 +79,11 @@ def run_fuzz(inputs: st.SearchStrategy[bytes], check, cases: int) -> int:
     return checked[0]
 
 
+NUMBERS = st.one_of(st.integers(-(10**400), 10**400), st.integers(-(2**70), 2**70), st.floats(), st.booleans())
+"""Numbers as JSON can carry them: beyond a double's range, beyond int64, non-finite, and booleans (ints in Python)."""
+
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.integers(-(10**30), 10**30) | st.floats() | st.text(max_size=10),
+    st.none() | NUMBERS | st.text(max_size=10),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
     max_leaves=10,
 )
@@ -98,9 +101,14 @@ def _json_variant(seed: dict, keys: tuple[str, ...]) -> st.SearchStrategy[bytes]
     return st.builds(build, st.dictionaries(st.sampled_from(keys), JSON_VALUES, max_size=3), st.lists(st.sampled_from(keys), max_size=2))
 
 
+_DEPTHS = st.one_of(st.sampled_from([0, 1, 2, 50, 998, 999, 1000, 1001, 1002, 1200]), st.integers(0, 1200))
+"""Nesting depths, with the ones around Python's default recursion limit drawn on purpose."""
+
+
 def _deep(prefix: bytes, suffix: bytes) -> st.SearchStrategy[bytes]:
-    return st.builds(lambda depth, digits: prefix + b"[" * depth + b"9" * digits + b"]" * depth + suffix,
-                     st.integers(0, 1200), st.integers(1, 600))  # fmt: skip
+    """``prefix [[[...999...]]], 0, 0] suffix``: a deep array, then a long integer, in a 3-element list."""
+    return st.builds(lambda depth, digits: prefix + b"[" + b"[" * depth + b"9" * digits + b"]" * depth + b", 0, 0]" + suffix,
+                     _DEPTHS, st.sampled_from([1, 20, 308, 309, 400, 600]))  # fmt: skip
 
 
 def _both(name: str, make_inputs, check):
@@ -123,7 +131,9 @@ def _both(name: str, make_inputs, check):
 def _udp_inputs():
     valid = {"v": 1, "body": "hand", "t_ns": 12345, "p": [0.1, 0.2, 0.3], "q": [1.0, 0.0, 0.0, 0.0], "valid": True, "frame": 3}
     seeds = [json.dumps(valid).encode(), json.dumps({**valid, "q": [0.0, 0.6, 0.0, 0.8]}).encode()]
-    return st.one_of(st.sampled_from(seeds), _json_variant(valid, (*valid, "x")), st.binary(max_size=200),
+    vectors = st.builds(lambda p, q: json.dumps({**valid, "p": p, "q": q}).encode(),
+                        st.lists(NUMBERS, min_size=3, max_size=3), st.lists(NUMBERS, min_size=4, max_size=4))  # fmt: skip
+    return st.one_of(st.sampled_from(seeds), _json_variant(valid, (*valid, "x")), vectors, st.binary(max_size=200),
                      _deep(b'{"v": 1, "body": "h", "t_ns": 1, "q": [1, 0, 0, 0], "p": ', b"}"))  # fmt: skip
 
 
