@@ -294,6 +294,10 @@ class FsgloveV0Source(Source):
             except V0PacketError as exc:
                 unreachable = True
                 self.counters.last_error = str(exc)
+            except Exception as exc:  # a message this source cannot digest must not end its thread: retry
+                unreachable = True
+                self.counters.last_error = f"unexpected {type(exc).__name__}: {exc}"
+                log.exception("fsglove-v0://%s: unexpected error", self.target)
             finally:
                 self._connected.clear()
                 self._call = None
