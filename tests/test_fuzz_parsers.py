@@ -35,6 +35,8 @@ from fsglove_sdk.driver.config import ConfigError, bundled_config, config_from_t
 FUZZ_CASES = 10_000
 SLOW_FUZZ_CASES = 200_000
 MUTATIONS = 24
+SLOW_TIMEOUT_S = 1200
+"""200k MCAP cases take several minutes on this machine class: past the suite's default 300-s timeout."""
 
 
 def mutations(data: bytes, seed: int, n: int = MUTATIONS) -> list[bytes]:
@@ -118,6 +120,7 @@ def _both(name: str, make_inputs, check):
         run_fuzz(make_inputs(), check, FUZZ_CASES)
 
     @pytest.mark.slow
+    @pytest.mark.timeout(SLOW_TIMEOUT_S)
     def slow() -> None:
         run_fuzz(make_inputs(), check, SLOW_FUZZ_CASES)
 
@@ -401,6 +404,7 @@ def test_fuzz_mcap(scratch):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(SLOW_TIMEOUT_S)
 def test_fuzz_mcap_slow(scratch):
     _mcap_test(SLOW_FUZZ_CASES, scratch)
 
@@ -456,5 +460,6 @@ def test_fuzz_cli_arguments():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(SLOW_TIMEOUT_S)
 def test_fuzz_cli_arguments_slow():
     _cli_test(SLOW_FUZZ_CASES)

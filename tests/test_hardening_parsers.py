@@ -94,3 +94,10 @@ def test_profile_with_a_huge_integer_is_a_profile_error(tmp_path):
     path.write_text(text)
     with pytest.raises(ProfileError, match="field 'betas' contains a number too large"):
         load_profile(path)
+
+
+def test_profile_residual_with_a_huge_integer_is_a_profile_error(tmp_path):
+    data = _profile(GOOD_RESIDUALS).to_dict()
+    data["residuals"]["hinge_residual_deg"] = [10**400]
+    with pytest.raises(ProfileError, match="residuals.hinge_residual_deg"):
+        load_profile(_write(tmp_path, data))

@@ -162,7 +162,14 @@ _MAX_RESIDUAL_DEPTH = 4
 
 
 def _number_or_none(value: Any) -> bool:
-    return value is None or isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if value is None:
+        return True
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def _residuals(r: _Reader, residuals: dict[str, Any]) -> dict[str, Any]:
