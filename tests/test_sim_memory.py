@@ -27,6 +27,12 @@ def _truth(retain_s):
     return GroundTruth(wearing, "right", RATE_HZ, np.arange(16), retain_s=retain_s)
 
 
+def _store_bytes(snapshot: tracemalloc.Snapshot) -> int:
+    """Bytes allocated from this file (the records) and the store's module (its lists), whatever other threads do."""
+    keep = [tracemalloc.Filter(True, __file__), tracemalloc.Filter(True, "*/sim/ground_truth.py")]
+    return sum(stat.size for stat in snapshot.filter_traces(keep).statistics("filename"))
+
+
 def test_retained_store_is_flat_over_ten_simulated_minutes():
     truth = _truth(10.0)
     ten_minutes = 600 * RATE_HZ
@@ -34,12 +40,13 @@ def test_retained_store_is_flat_over_ten_simulated_minutes():
     try:
         for i in range(30 * RATE_HZ):  # warm-up: the window fills
             truth.append(_record(i))
-        warm, _ = tracemalloc.get_traced_memory()
+        warm = _store_bytes(tracemalloc.take_snapshot())
         for i in range(30 * RATE_HZ, ten_minutes):
             truth.append(_record(i))
-        end, _ = tracemalloc.get_traced_memory()
+        end = _store_bytes(tracemalloc.take_snapshot())
     finally:
         tracemalloc.stop()
+    assert warm > 2**20  # the window itself (1000 ticks of arrays) is counted
     assert (end - warm) / 2**20 <= 5.0
     assert truth.dropped + len(truth) == ten_minutes
     kept = truth.frames()
