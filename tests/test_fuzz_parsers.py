@@ -1,6 +1,6 @@
 """Property-based fuzzing of every external-input parser: a valid result or a named error, never anything else.
 
-Parsers: UDP JSON tracker datagrams, NatNet packets, calibration profile JSON,
+Parsers: UDP JSON tracker datagrams, NatNet packets, gRPC glove frames, calibration profile JSON,
 glove TOML, robot TOML, MCAP recordings, and the command line of every
 subcommand. Hypothesis draws an input (a valid seed, a structured variant or
 random bytes) and a mutation seed; each drawn input is checked as drawn and
@@ -463,3 +463,38 @@ def test_fuzz_cli_arguments():
 @pytest.mark.timeout(SLOW_TIMEOUT_S)
 def test_fuzz_cli_arguments_slow():
     _cli_test(SLOW_FUZZ_CASES)
+
+
+# gRPC glove frames (what the grpc:// client decodes) ------------------------------------------------
+
+
+def _grpc_inputs():
+    from transport_fixtures import make_frame
+
+    from fsglove_sdk.transport.convert import frame_bytes, frame_to_message
+
+    frames = [make_frame(seq, 1_000_000 * seq) for seq in (0, 7)]
+    seeds = [frame_to_message(f).SerializeToString() for f in frames] + [frame_bytes(f) for f in frames]
+    return st.sampled_from(seeds)
+
+
+def _check_grpc(data: bytes) -> None:
+    from google.protobuf.message import DecodeError
+
+    from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2 as pb
+    from fsglove_sdk.transport.convert import MessageError, frame_from_message
+
+    try:
+        msg = pb.GloveFrame.FromString(data)
+    except DecodeError:
+        return  # protobuf's own framing check: the client counts it as a failed call
+    try:
+        frame = frame_from_message(msg, "g", HandSide.RIGHT, 0)
+    except MessageError as exc:
+        assert str(exc)
+        return
+    quats = [s.quat for s in frame.samples if s is not None]
+    assert all(np.all(np.isfinite(q)) and abs(float(np.linalg.norm(q)) - 1.0) < 1e-3 for q in quats)
+
+
+test_fuzz_grpc_frames, test_fuzz_grpc_frames_slow = _both("grpc_frames", _grpc_inputs, _check_grpc)
