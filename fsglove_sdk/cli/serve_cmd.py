@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if cert is not None and key is not None:
             check_tls_pair(cert, key)
     except ValueError as exc:
-        raise CliError(f"--bind {args.bind}: {exc}" if "bind address" in str(exc) else str(exc)) from None
+        raise CliError(str(exc)) from None
     if not is_loopback(host) and token is None:
         if not args.insecure_public:
             raise CliError(f"--bind {args.bind} reaches beyond this machine without a token: anyone who can reach it "

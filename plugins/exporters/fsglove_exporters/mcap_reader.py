@@ -108,6 +108,8 @@ class Recording:
         path: The file.
         truncated: True when the file ends early (killed writer); what precedes is read.
         complete_bytes: Bytes up to the last complete record.
+        strict: Damage and truncation raise ``RecordingError`` instead of being skipped.
+        damage / skipped_messages: What the reads so far skipped (properties).
     """
 
     def __init__(self, path: str | os.PathLike, strict: bool = False) -> None:
