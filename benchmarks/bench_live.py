@@ -11,7 +11,8 @@ A second part measures a client that reads at half the glove's rate through ``fs
 the age of the newest frame it gets after ``--slow-client-s`` seconds and the drops it is told of.
 
 Figures: frames written / streamed / compared, flow-control gaps, too-old skips, time
-reversals, serial arrival → calibrated, retargeted frame p50/p99, CPU per stage and frame.
+reversals, serial arrival → calibrated hand frame p50/p99 (and → pipeline input, → retargeted),
+CPU per stage and frame.
 ``--json PATH`` writes them (keys ``latency_p99_ms``, ``compared_fraction``,
 ``delivered_fraction``, ``time_reversals`` per condition and hand, and ``slow_client``).
 """
@@ -47,6 +48,9 @@ def live_run(stream_s: float, seed: int) -> dict[str, dict[str, float]]:
             "time_reversals": h.time_reversals,
             "latency_p50_ms": h.e2e_latency_ms[0],
             "latency_p99_ms": h.e2e_latency_ms[1],
+            "input_latency_p50_ms": h.input_latency_ms[0],
+            "input_latency_p99_ms": h.input_latency_ms[1],
+            "retargeted_latency_p99_ms": h.output_latency_ms[1],
             "client_latency_p99_ms": h.latency_ms[1],
             "sink_dropped": sum(h.sink_dropped.values()),
             **{f"cpu_{stage}_ms": ms for stage, ms in h.stage_cpu_ms.items()},
@@ -103,14 +107,16 @@ def main() -> int:
                 busy.kill()
                 busy.wait()
     print(f"live pipeline, two hands, {args.stream:g} s stream (this machine: {_cores()} cores)")
-    header = ("condition", "hand", "streamed", "compared", "gaps", "too old", "reversals", "p50 ms", "p99 ms", "CPU hand/retarget ms")
+    header = ("condition", "hand", "streamed", "compared", "gaps", "too old", "reversals", "→hand p50/p99 ms",
+              "→input p99 ms", "→retargeted p99 ms", "CPU hand/retarget ms")  # fmt: skip
     print(" | ".join(header))
     for condition, hands in results.items():
         for hand, f in hands.items():
             print(" | ".join([
                 condition, hand, f"{f['frames_streamed']} ({100 * f['delivered_fraction']:.0f}%)",
                 f"{f['frames_compared']} ({100 * f['compared_fraction']:.1f}%)", str(f["stream_gap_frames"]), str(f["too_old"]),
-                str(f["time_reversals"]), f"{f['latency_p50_ms']:.1f}", f"{f['latency_p99_ms']:.1f}",
+                str(f["time_reversals"]), f"{f['latency_p50_ms']:.1f} / {f['latency_p99_ms']:.1f}",
+                f"{f['input_latency_p99_ms']:.1f}", f"{f['retargeted_latency_p99_ms']:.1f}",
                 f"{f.get('cpu_hand_ms', float('nan')):.2f} / {f.get('cpu_retarget_ms', float('nan')):.2f}",
             ]))  # fmt: skip
     if args.slow_client_s > 0:

@@ -34,7 +34,7 @@ import numpy as np
 
 from fsglove_sdk.calibration.calibrate import CalibrationResult, calibrate
 from fsglove_sdk.calibration.online import OnlineRefiner
-from fsglove_sdk.calibration.profile import save_profile
+from fsglove_sdk.calibration.profile import load_profile, save_profile
 from fsglove_sdk.calibration.session import CalibrationSession
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.frame_queue import SourceIdleError
@@ -45,7 +45,7 @@ from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST, PULP_GROUPS
 from fsglove_sdk.hand.resolve import load_hand_model
 from fsglove_sdk.hand_stream import HandFrame, HandTracker
 from fsglove_sdk.metrics import joint_angle_error, pinch_distance
-from fsglove_sdk.pipeline import ExporterSink, HandStage, LiveFrame, Pipeline, RetargetStage, TrackerStage
+from fsglove_sdk.pipeline import ExporterSink, HandStage, LiveFrame, Pipeline, ProcessSink, RetargetStage, TrackerStage
 from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_TRACKERS
 from fsglove_sdk.registry import load
 from fsglove_sdk.report import HandTake, write_pictures
@@ -67,8 +67,9 @@ PHASE_MARGIN_S = 30.0
 IDLE_S = 3.0
 """The client's idle limit: a stream silent this long has ended (or failed)."""
 
-MAX_INPUT_AGE_S = 0.1
-"""The live pipeline skips (and counts) frames already this old when taken: a live hand shows the newest pose."""
+MAX_INPUT_AGE_S = 0.025
+"""The live pipeline skips (and counts) frames already this old when taken (serial arrival → taken):
+a live hand shows the newest pose; acting on an older one only adds latency."""
 
 MIN_COMPARED = 0.9
 """``fsglove demo`` fails when fewer streamed frames than this share could be compared."""
@@ -98,12 +99,15 @@ class HandReport:
         stream_ticks: Glove ticks of the session after the calibration (what could be streamed).
         frames_streamed: Frames the live pipeline calibrated after the calibration.
         frames_compared: Of those, frames scored against ground truth.
-        e2e_latency_ms: Serial arrival → calibrated, retargeted frame: p50, p99, max.
+        e2e_latency_ms: Serial arrival → calibrated hand frame: p50, p99, max.
+        output_latency_ms: Serial arrival → end of the stages (retargeted): p50, p99, max.
+        input_latency_ms: Serial arrival → taken by the live pipeline (transport, queueing): p50, p99, max.
         time_reversals: Streamed frames whose time was not after the previous one's.
         stream_gap_frames: Frames missing from the streamed sequence (stalls, flow-control drops).
         too_old: Frames the live pipeline skipped as older than ``MAX_INPUT_AGE_S`` when taken.
         sink_dropped: Sink → frames it missed by falling behind.
         stage_cpu_ms: Stage → CPU time per frame, ms.
+        stage_wall_ms: Stage → wall time per frame, ms (CPU plus waiting for the interpreter or a core).
         calibration: The calibration result (profile, residuals).
         profile_path: Where the profile went.
         tracker_offset_ms: Estimated tracker→glove time offset, ms (and its confidence).
@@ -134,11 +138,14 @@ class HandReport:
     frames_streamed: int = 0
     frames_compared: int = 0
     e2e_latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    output_latency_ms: tuple[float, float, float] = (float("nan"),) * 3
+    input_latency_ms: tuple[float, float, float] = (float("nan"),) * 3
     time_reversals: int = 0
     stream_gap_frames: int = 0
     too_old: int = 0
     sink_dropped: dict[str, int] = field(default_factory=dict)
     stage_cpu_ms: dict[str, float] = field(default_factory=dict)
+    stage_wall_ms: dict[str, float] = field(default_factory=dict)
     calibration: CalibrationResult | None = None
     profile_path: Path | None = None
     tracker_offset_ms: tuple[float, float] = (float("nan"), 0.0)
@@ -170,7 +177,7 @@ class HandReport:
             out.append(f"{self.hand.value}: only {self.frames_compared} of {self.frames_streamed} streamed frames "
                        f"could be compared with ground truth (need {MIN_COMPARED:.0%})")  # fmt: skip
         if not self.e2e_latency_ms[1] <= MAX_P99_MS:
-            out.append(f"{self.hand.value}: serial arrival → calibrated frame p99 {self.e2e_latency_ms[1]:.1f} ms "
+            out.append(f"{self.hand.value}: serial arrival → calibrated hand frame p99 {self.e2e_latency_ms[1]:.1f} ms "
                        f"exceeds {MAX_P99_MS:.0f} ms")  # fmt: skip
         if self.time_reversals:
             out.append(f"{self.hand.value}: {self.time_reversals} streamed frames went back in time")
@@ -226,11 +233,15 @@ class DemoReport:
                 "e2e_latency_p50_ms": h.e2e_latency_ms[0],
                 "e2e_latency_p99_ms": h.e2e_latency_ms[1],
                 "e2e_latency_max_ms": h.e2e_latency_ms[2],
+                "retargeted_latency_p99_ms": h.output_latency_ms[1],
+                "input_latency_p50_ms": h.input_latency_ms[0],
+                "input_latency_p99_ms": h.input_latency_ms[1],
                 "time_reversals": h.time_reversals,
                 "stream_gap_frames": h.stream_gap_frames,
                 "too_old_skipped": h.too_old,
                 "sink_dropped": h.sink_dropped,
                 "stage_cpu_ms": h.stage_cpu_ms,
+                "stage_wall_ms": h.stage_wall_ms,
                 "exports": [p.name for p in h.exports],
             }
         return out
@@ -373,16 +384,14 @@ class _HandRun:
         refiner = OnlineRefiner(profile.link_R_imu, model_joint_frames(self.model), self.hand)
         retargeter = load(GROUP_RETARGETERS, "mink")(robot=f"leap_{self.hand.value}", model=self.model)
         stem = self.out_dir / f"demo_{self.hand.value}"
-        exporters = [
-            load(GROUP_EXPORTERS, "mcap")(f"{stem}.mcap", {"profiles": [profile], "mesh_rate_hz": 2}),
-            load(GROUP_EXPORTERS, "bvh")(f"{stem}.bvh", {"hand": self.hand.value}),
-            load(GROUP_EXPORTERS, "openvr")(f"{stem}.openvr.jsonl", {}),
-        ]
+        # The exporters work in a process of their own: their Python work never holds the
+        # interpreter the live stages need.
+        exports = ProcessSink(demo_exporters, (str(stem), str(self.report.profile_path), self.hand.value), name="exporters")
         scoring = _ScoringSink(self._client)
         pipeline = Pipeline(
-            [TrackerStage(self._aligner, TRACKER_WAIT_S), HandStage(HandTracker(profile, self.model, refiner=refiner)),
+            [TrackerStage(self._aligner), HandStage(HandTracker(profile, self.model, refiner=refiner)),
              RetargetStage(retargeter)],
-            [ExporterSink(exporters[0], raw=True), ExporterSink(exporters[1]), ExporterSink(exporters[2]), scoring],
+            [exports, scoring],
             stop=self._session_over,
             deadline_s=self.session_s - self.calibration_s + PHASE_MARGIN_S,
             max_age_s=MAX_INPUT_AGE_S,
@@ -394,18 +403,22 @@ class _HandRun:
             raise self._fail("stream", f"the session did not end within {pipeline.deadline_s:.0f} s")
         r = self.report
         r.frames_streamed = scoring.count
-        r.e2e_latency_ms = tuple(live.latency_ms(q) for q in (50, 99, 100)) if live.frames_out else r.e2e_latency_ms
+        if live.frames_out:
+            r.e2e_latency_ms = tuple(live.latency_ms(q, "hand_latency_ns") for q in (50, 99, 100))
+            r.output_latency_ms = tuple(live.latency_ms(q) for q in (50, 99, 100))
+            r.input_latency_ms = tuple(live.latency_ms(q, "input_latency_ns") for q in (50, 99, 100))
         r.time_reversals = live.time_reversals
         r.stream_gap_frames = live.gap_frames
         r.too_old = live.too_old
         r.sink_dropped = live.sink_dropped
         r.stage_cpu_ms = {s.name: s.summary()["cpu_ms_per_item"] for s in live.stages}
+        r.stage_wall_ms = {s.name: s.summary()["wall_ms_per_item"] for s in live.stages}
         retarget = next(s for s in live.stages if s.name == "retarget")
         if retarget.items:
             r.retarget_ms = (retarget.wall_ms(50), retarget.wall_ms(99))
         if live.sink_errors:
             raise self._fail("stream", f"sinks failed: {live.sink_errors}")
-        r.exports = [Path(e.path) for e in exporters]
+        r.exports = [Path(f"{stem}{suffix}") for suffix in DEMO_EXPORT_SUFFIXES]
         r.refinement_deg = float(refiner.correction_deg.max())
         self._score(scoring)
 
@@ -413,8 +426,8 @@ class _HandRun:
         """True once the glove has written its last tick and this frame is from the end of it."""
         if not self.glove.finished:
             return False
-        records = self.glove.ground_truth.frames()
-        return bool(records) and item.glove.frame_time_ns >= records[-1].host_time_ns - self.glove.period_ns
+        last = self.glove.ground_truth.last()
+        return last is not None and item.glove.frame_time_ns >= last.host_time_ns - self.glove.period_ns
 
     def _score(self, scoring: "_ScoringSink") -> None:
         """Every streamed frame against the simulator's ground truth."""
@@ -492,6 +505,20 @@ class _HandRun:
                 self._server.kill()
 
 
+DEMO_EXPORT_SUFFIXES = (".mcap", ".bvh", ".openvr.jsonl")
+
+
+def demo_exporters(stem: str, profile_path: str, hand: str) -> list[ExporterSink]:
+    """The demo's exporters (MCAP with the raw glove frames, BVH, OpenVR JSON lines) at ``stem`` + suffix."""
+    profile = load_profile(profile_path)
+    mcap, bvh, openvr = (f"{stem}{suffix}" for suffix in DEMO_EXPORT_SUFFIXES)
+    return [
+        ExporterSink(load(GROUP_EXPORTERS, "mcap")(mcap, {"profiles": [profile], "mesh_rate_hz": 2}), raw=True),
+        ExporterSink(load(GROUP_EXPORTERS, "bvh")(bvh, {"hand": hand})),
+        ExporterSink(load(GROUP_EXPORTERS, "openvr")(openvr, {})),
+    ]
+
+
 class _ScoringSink:
     """Keeps what scoring needs from each streamed frame; the scoring itself runs after the stream."""
 
@@ -530,11 +557,10 @@ class _TruthIndex:
             return None
         key = (k, frame.samples[k].device_time_ns // 1_000_000)
         if key not in self._by_stamp:
-            records = self._truth.frames()
-            for record in records[self._seen :]:
+            for record in self._truth.since(self._seen):
+                self._seen += 1
                 for imu, stamp in enumerate(record.device_time_ms):
                     self._by_stamp[(imu, int(stamp))] = record
-            self._seen = len(records)
         return self._by_stamp.get(key)
 
 

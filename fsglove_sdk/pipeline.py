@@ -50,6 +50,8 @@ class LiveFrame:
         tracker_pose: Dorsal tracker pose at the frame's time, when a tracker stage ran.
         hand: The calibrated hand frame, when a hand stage ran.
         robot: The retargeting result, when a retarget stage ran.
+        taken_ns: When the pipeline took the frame from the source, ``time.monotonic_ns``.
+        hand_ns: When the hand stage finished (the calibrated frame existed), ``time.monotonic_ns``.
         done_ns: When the last stage finished, ``time.monotonic_ns``.
     """
 
@@ -58,6 +60,8 @@ class LiveFrame:
     tracker_pose: RigidBodyPose | None = None
     hand: Any = None
     robot: Any = None
+    taken_ns: int = 0
+    hand_ns: int = 0
     done_ns: int = 0
 
     @property
@@ -85,16 +89,21 @@ def arrival_time_ns(frame: GloveFrame) -> int:
 
 
 class TrackerStage:
-    """Looks up the dorsal tracker's pose at the frame's time (waits at most ``wait_s`` for it)."""
+    """Looks up the dorsal tracker's pose at the frame's time (a ``PoseAligner``).
+
+    Live, it does not wait for a tracker that lags the glove: a frame up to ``hold_s`` newer
+    than the newest pose gets that pose. ``wait_s`` > 0 waits for the exact pose instead.
+    """
 
     name = "tracker"
 
-    def __init__(self, aligner: Any, wait_s: float = 0.01) -> None:
+    def __init__(self, aligner: Any, wait_s: float = 0.0, hold_s: float = 0.02) -> None:
         self.aligner = aligner
         self.wait_s = wait_s
+        self.hold_s = hold_s
 
     def step(self, item: LiveFrame) -> LiveFrame:
-        item.tracker_pose = self.aligner.pose_at(item.glove.frame_time_ns, timeout_s=self.wait_s)
+        item.tracker_pose = self.aligner.pose_at(item.glove.frame_time_ns, timeout_s=self.wait_s, hold_s=self.hold_s)
         return item
 
 
@@ -108,6 +117,7 @@ class HandStage:
 
     def step(self, item: LiveFrame) -> LiveFrame:
         item.hand = self.tracker.process(item.glove, item.tracker_pose)
+        item.hand_ns = time.monotonic_ns()
         return item
 
 
@@ -141,6 +151,81 @@ class ExporterSink:
         self.exporter.close()
 
 
+class ProcessSink:
+    """Sinks that run in a process of their own, so their work never competes with the stages for the GIL.
+
+    ``factory(*args)`` (a picklable, module-level callable) builds the sinks inside the child
+    process; items cross a pipe pickled. Use it for heavy sinks (exporters): the live path pays
+    one pickle per frame instead of the sinks' Python work.
+
+    Args:
+        factory: Builds the child's sinks, e.g. ``make_exporters(stem, profile_path)``.
+        args: Its arguments (picklable).
+        name: Shown in reports.
+    """
+
+    def __init__(self, factory: Callable[..., Sequence[Sink]], args: tuple = (), name: str = "process") -> None:
+        import multiprocessing
+
+        self.name = name
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_sink_process, args=(child, factory, args), name=f"fsglove-sinks-{name}", daemon=True)
+        self._proc.start()
+        child.close()
+        self.errors: dict[str, str] = {}
+
+    def write(self, item: LiveFrame) -> None:
+        self._conn.send(item)
+
+    def close(self) -> None:
+        """Let the child drain, close its sinks and report; raises if one of them failed."""
+        try:
+            self._conn.send(None)
+            if self._conn.poll(SINK_CLOSE_S):
+                self.errors = self._conn.recv()
+        except (BrokenPipeError, EOFError, OSError) as exc:
+            self.errors = {self.name: f"sink process ended early: {exc}"}
+        finally:
+            self._proc.join(SINK_CLOSE_S)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self.errors.setdefault(self.name, f"sink process still running after {SINK_CLOSE_S:g} s")
+            self._conn.close()
+        if self.errors:
+            raise RuntimeError("; ".join(f"{k}: {v}" for k, v in self.errors.items()))
+
+
+def _sink_process(conn, factory: Callable[..., Sequence[Sink]], args: tuple) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop and tells us
+    errors: dict[str, str] = {}
+    sinks = list(factory(*args))
+    try:
+        while (item := conn.recv()) is not None:
+            for sink in sinks:
+                name = sink_name(sink)
+                if name in errors:
+                    continue
+                try:
+                    sink.write(item)
+                except Exception as exc:  # reported at close; the other sinks carry on
+                    errors[name] = f"{type(exc).__name__}: {exc}"
+    except EOFError:
+        errors["process"] = "the pipeline went away before closing its sinks"
+    finally:
+        for sink in sinks:
+            try:
+                sink.close()
+            except Exception as exc:
+                errors.setdefault(sink_name(sink), f"{type(exc).__name__}: {exc}")
+        try:
+            conn.send(errors)
+        except OSError:
+            pass
+
+
 @dataclass
 class StageStats:
     """CPU and wall time one stage spent, over the items it stepped (recent wall times kept per item)."""
@@ -172,6 +257,8 @@ class PipelineReport:
         gap_frames: Frames missing from the input's ``seq`` (stalls, drops upstream).
         time_reversals: Input frames whose time was not after the previous frame's.
         latency_ns: ``(frames_out,)`` serial arrival → end of the stages.
+        hand_latency_ns: ``(frames_out,)`` serial arrival → calibrated hand frame (0 without a hand stage).
+        input_latency_ns: ``(frames_out,)`` serial arrival → taken by the pipeline (transport and queueing).
         stages: Per stage CPU/wall time.
         sink_dropped: Sink name → items it missed because it fell behind.
         sink_errors: Sink name → the error that stopped it (the others carried on).
@@ -187,6 +274,8 @@ class PipelineReport:
     gap_frames: int = 0
     time_reversals: int = 0
     latency_ns: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    hand_latency_ns: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    input_latency_ns: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     stages: list[StageStats] = field(default_factory=list)
     sink_dropped: dict[str, int] = field(default_factory=dict)
     sink_errors: dict[str, str] = field(default_factory=dict)
@@ -194,9 +283,10 @@ class PipelineReport:
     idle_error: str = ""
     wall_s: float = 0.0
 
-    def latency_ms(self, q: float) -> float:
-        """``q``-th percentile of the latency, ms (NaN when nothing passed)."""
-        return float(np.percentile(self.latency_ns, q)) / 1e6 if self.latency_ns.size else float("nan")
+    def latency_ms(self, q: float, which: str = "latency_ns") -> float:
+        """``q``-th percentile of a latency array (``latency_ns``, ``hand_latency_ns``, ``input_latency_ns``), ms."""
+        values = getattr(self, which)
+        return float(np.percentile(values, q)) / 1e6 if values.size else float("nan")
 
 
 def sink_name(sink: Sink) -> str:
@@ -270,7 +360,7 @@ class Pipeline:
             seen[base] = seen.get(base, 0) + 1
             names.append(base if seen[base] == 1 else f"{base}#{seen[base]}")
         threads = [_SinkThread(sink, name, self.sink_queue) for sink, name in zip(self.sinks, names)]
-        latencies: list[int] = []
+        latencies: list[tuple[int, int, int]] = []
         start = time.monotonic()
         end = None if self.deadline_s is None else start + self.deadline_s
         last: GloveFrame | None = None
@@ -282,8 +372,8 @@ class Pipeline:
                         report.time_reversals += 1
                     report.gap_frames += max(0, frame.seq - last.seq - 1)
                 last = frame
-                item: LiveFrame | None = LiveFrame(frame, arrival_time_ns(frame))
-                if self.max_age_ns is not None and time.monotonic_ns() - item.arrival_ns > self.max_age_ns:
+                item: LiveFrame | None = LiveFrame(frame, arrival_time_ns(frame), taken_ns=time.monotonic_ns())
+                if self.max_age_ns is not None and item.taken_ns - item.arrival_ns > self.max_age_ns:
                     report.too_old += 1
                     continue
                 for stage, stats in zip(self.stages, report.stages):
@@ -298,7 +388,8 @@ class Pipeline:
                         break
                 if item is not None:
                     item.done_ns = time.monotonic_ns()
-                    latencies.append(item.latency_ns)
+                    latencies.append((item.latency_ns, item.hand_ns - item.arrival_ns if item.hand_ns else 0,
+                                      item.taken_ns - item.arrival_ns))  # fmt: skip
                     report.frames_out += 1
                     for t in threads:
                         t.queue.put(item)
@@ -313,7 +404,7 @@ class Pipeline:
             report.idle_error = str(exc)
         finally:
             self._close(threads, report)
-            report.latency_ns = np.array(latencies, dtype=np.int64)
+            report.latency_ns, report.hand_latency_ns, report.input_latency_ns = np.array(latencies, dtype=np.int64).reshape(-1, 3).T
             report.wall_s = time.monotonic() - start
         return report
 

@@ -210,13 +210,15 @@ class PoseBuffer:
         with self._cond:
             return _pose_time(self._poses[-1], self.clock) + self.offset_ns if self._poses else None
 
-    def at(self, glove_time_ns: int, timeout_s: float = 0.0) -> RigidBodyPose | None:
+    def at(self, glove_time_ns: int, timeout_s: float = 0.0, hold_s: float = 0.0) -> RigidBodyPose | None:
         """The body's pose at ``glove_time_ns``, interpolated; ``None`` if it cannot be known.
 
         Waits up to ``timeout_s`` for a pose at or after the requested time (the tracker
-        may lag the glove). ``None`` when the time lies before the buffer, after the
-        newest pose once the wait is over, or inside a gap longer than ``max_gap_ns``.
-        The returned pose's timestamps are on the pose clocks, not the glove clock.
+        may lag the glove). After the wait, a time at most ``hold_s`` past the newest pose
+        gets the newest pose (a zero-order hold: the live path need not wait for a tracker
+        that lags by a few ms). ``None`` when the time lies before the buffer, further after
+        the newest pose, or inside a gap longer than ``max_gap_ns``. The returned pose's
+        timestamps are on the pose clocks, not the glove clock.
         """
         target = glove_time_ns - self.offset_ns
         with self._cond:
@@ -224,6 +226,8 @@ class PoseBuffer:
                 self._cond.wait_for(lambda: bool(self._poses) and _pose_time(self._poses[-1], self.clock) >= target,
                                     timeout_s)  # fmt: skip
             poses = self._poses
+            if poses and 0 <= target - _pose_time(poses[-1], self.clock) <= hold_s * 1e9:
+                return poses[-1]
             if not poses or target < _pose_time(poses[0], self.clock) or target > _pose_time(poses[-1], self.clock):
                 return None
             lo, hi = 0, len(poses) - 1
@@ -289,10 +293,10 @@ class PoseAligner:
         if self._buffer is not None:
             self._buffer.offset_ns = int(offset_ns)
 
-    def pose_at(self, glove_time_ns: int, timeout_s: float = 0.0) -> RigidBodyPose | None:
+    def pose_at(self, glove_time_ns: int, timeout_s: float = 0.0, hold_s: float = 0.0) -> RigidBodyPose | None:
         """The dorsal body's pose at a glove frame's time (see ``PoseBuffer.at``)."""
         buffer = self._buffer
-        return None if buffer is None else buffer.at(glove_time_ns, timeout_s)
+        return None if buffer is None else buffer.at(glove_time_ns, timeout_s, hold_s)
 
     def close(self) -> None:
         """Close the tracker and join the reader. Idempotent."""

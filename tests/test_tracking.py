@@ -135,3 +135,15 @@ def test_offset_estimator_reports_no_confidence_without_motion():
     assert est.confidence < 0.3
     with pytest.raises(ValueError, match="overlap for less than 1 s"):
         estimate_time_offset(t[:500], still[:500], t[:500] + 10**10, still[:500])
+
+
+def test_a_frame_just_past_the_newest_pose_gets_it_held_when_asked():
+    from fsglove_sdk.tracking import PoseBuffer
+
+    buf = PoseBuffer("hand", clock="host")
+    for i in range(3):
+        buf.add(RigidBodyPose("hand", i * 10_000_000, i * 10_000_000, np.array([i, 0.0, 0.0]), np.array([1.0, 0, 0, 0])))
+    assert buf.at(25_000_000) is None  # past the newest, no hold: cannot be known
+    held = buf.at(25_000_000, hold_s=0.01)
+    assert held is not None and held.world_p_body[0] == 2.0
+    assert buf.at(35_000_000, hold_s=0.01) is None  # further than the hold

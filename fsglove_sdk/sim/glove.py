@@ -49,7 +49,7 @@ CHUNK_S = 1.0
 
 _AHEAD_CHUNKS = 3
 
-PRECOMPUTE_S = 60.0
+PRECOMPUTE_S = 180.0
 """Runs up to this long are computed whole before streaming starts."""
 
 

@@ -74,6 +74,8 @@ class GroundTruth:
         self._records: list[GroundTruthFrame] = []
         self._times: list[int] = []
         self._retain_ns: int | None = None
+        self.appended = 0
+        """Records appended so far (kept or dropped)."""
         self.dropped = 0
         """Records dropped by the retention window."""
         self.retain(retain_s)
@@ -90,6 +92,7 @@ class GroundTruth:
         with self._lock:
             self._records.append(record)
             self._times.append(record.host_time_ns)
+            self.appended += 1
             if self._retain_ns is not None:
                 expired = bisect.bisect_left(self._times, record.host_time_ns - self._retain_ns)
                 if expired >= _TRIM_BATCH:
@@ -105,6 +108,17 @@ class GroundTruth:
         """A snapshot of all records so far."""
         with self._lock:
             return list(self._records)
+
+    def since(self, count: int) -> list[GroundTruthFrame]:
+        """The records appended after the first ``count`` (those still kept): a follower's increment."""
+        with self._lock:
+            start = max(0, count - self.dropped)
+            return self._records[start:]
+
+    def last(self) -> GroundTruthFrame | None:
+        """The newest record, ``None`` before the first."""
+        with self._lock:
+            return self._records[-1] if self._records else None
 
     def lookup(self, time_ns: int, tolerance_ns: int) -> GroundTruthFrame | None:
         """The record nearest ``time_ns`` if within ``tolerance_ns``, else ``None``."""

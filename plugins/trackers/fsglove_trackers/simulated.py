@@ -161,14 +161,13 @@ class SimulatedTracker(Tracker):
         period_ns = round(1e9 / self.truth.rate_hz)
         schedule_ns: int | None = None
         while not self._stop.is_set():
-            records = self.truth.frames()
-            for record in records[seen:]:
+            for record in self.truth.since(seen):
+                seen += 1
                 start = int(record.host_time_ns) - int(record.frame_index) * period_ns
                 schedule_ns = start if schedule_ns is None else min(schedule_ns, start)
                 due = schedule_ns + int(record.frame_index) * period_ns
                 yield due, record.model_R_link[0], self.wrist_rest_m + record.wrist_position
-            seen = len(records)
-            self._stop.wait(0.0005)
+            self._stop.wait(0.002)
 
     def _run(self) -> None:
         n = self.noise
