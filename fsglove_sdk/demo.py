@@ -81,6 +81,11 @@ MAX_P99_MS = 50.0
 class DemoError(RuntimeError):
     """A demo phase failed or missed its deadline; the message names the hand and the phase."""
 
+LEAP_FINGERS = ("index", "middle", "ring")
+"""The human fingers the LEAP's three long fingers follow (it has no little finger)."""
+
+ROBOT_METRICS = ("pinch_success", "false_close", "aperture_err_mm", "penetration_mm", "tip_err_mm")
+
 MESH_EVERY = 5
 """Mesh error is measured on every n-th streamed frame (the rest use keypoints only)."""
 
@@ -117,7 +122,9 @@ class HandReport:
         mesh_error_mm: ``(M,)`` mean per-vertex error of the hand-frame mesh.
         wrist_error_mm: ``(N,)`` wrist position error (tracker through the calibration).
         pinch_mm: Finger → estimated thumb–finger pad distance in the held-out pinches.
-        robot_pinch: Finger → share of held-out pinch frames the LEAP closed.
+        robot: The LEAP's robot-side metrics from its own kinematics (``Retargeter.evaluate``): pinch
+            success, false closures, aperture error, commanded penetration, tip error, against the
+            true human pulp gaps.
         retarget_ms: Per-frame retargeting time, p50 and p99.
         clock_offset_error_ms: Median |estimated server→client clock offset| (the truth is 0 on one machine).
         refinement_deg: Largest installation correction the online refinement made, deg.
@@ -155,7 +162,7 @@ class HandReport:
     mesh_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     wrist_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     pinch_mm: dict[str, float] = field(default_factory=dict)
-    robot_pinch: dict[str, float] = field(default_factory=dict)
+    robot: dict[str, float] = field(default_factory=dict)
     retarget_ms: tuple[float, float] = (float("nan"), float("nan"))
     exports: list[Path] = field(default_factory=list)
     true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
@@ -220,7 +227,7 @@ class DemoReport:
                 "wrist_error_median_mm": _percentile(h.wrist_error_mm, 50),
                 "wrist_error_p95_mm": _percentile(h.wrist_error_mm, 95),
                 "heldout_pinch_mm": h.pinch_mm,
-                "leap_pinch_closed": h.robot_pinch,
+                "leap_robot": h.robot,
                 "online_refinement_max_deg": h.refinement_deg,
                 "retarget_p50_ms": h.retarget_ms[0],
                 "retarget_p99_ms": h.retarget_ms[1],
@@ -420,7 +427,7 @@ class _HandRun:
             raise self._fail("stream", f"sinks failed: {live.sink_errors}")
         r.exports = [Path(f"{stem}{suffix}") for suffix in DEMO_EXPORT_SUFFIXES]
         r.refinement_deg = float(refiner.correction_deg.max())
-        self._score(scoring)
+        self._score(scoring, retargeter)
 
     def _session_over(self, item: LiveFrame) -> bool:
         """True once the glove has written its last tick and this frame is from the end of it."""
@@ -429,11 +436,12 @@ class _HandRun:
         last = self.glove.ground_truth.last()
         return last is not None and item.glove.frame_time_ns >= last.host_time_ns - self.glove.period_ns
 
-    def _score(self, scoring: "_ScoringSink") -> None:
+    def _score(self, scoring: "_ScoringSink", retargeter) -> None:
         """Every streamed frame against the simulator's ground truth."""
         heldout = {f: self.spans[f"heldout_pinch_{f}"] for f in PINCH_FINGERS}
         pinch_mm = {f: [] for f in PINCH_FINGERS}
-        robot_closed = {f: [] for f in PINCH_FINGERS}
+        robot_results, robot_frames, human_gaps = [], [], []
+        groups = self.model.vertex_groups
         times, joint_err, tip_err, mesh_err, wrist_err, true_poses = [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
@@ -448,7 +456,7 @@ class _HandRun:
             t0 = frame.frame_time_ns if t0 is None else t0
             times.append((frame.frame_time_ns - t0) / 1e9)
             joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
-            _, _, true_kp = self.true_hand.forward(truth.pose)
+            true_world_v, _, true_kp = self.true_hand.forward(truth.pose)
             est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
             tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
             if hand_frame.tracked:
@@ -462,9 +470,12 @@ class _HandRun:
                 true_v = true_v - true_j[0]
                 mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
                 if in_pinch:
-                    groups = self.model.vertex_groups
                     pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
-                    robot_closed[in_pinch].append(robot.diagnostics.pinch_weight.get(_robot_finger(in_pinch), 0.0) >= 0.5)
+            if robot is not None:
+                # The robot is scored against the human's true thumb–finger gaps, from its own kinematics.
+                human_gaps.append([pinch_distance(true_world_v, groups[PULP_GROUPS[0]], groups[f"pulp_{f}"]) for f in LEAP_FINGERS])
+                robot_results.append(robot)
+                robot_frames.append(hand_frame)
         r = self.report
         r.frames_compared = len(joint_err)
         r.times_s = np.array(times)
@@ -474,7 +485,9 @@ class _HandRun:
         r.mesh_error_mm = np.array(mesh_err)
         r.wrist_error_mm = np.array(wrist_err)
         r.pinch_mm = {f: float(np.median(v)) for f, v in pinch_mm.items() if v}
-        r.robot_pinch = {f: float(np.mean(v)) for f, v in robot_closed.items() if v and _robot_finger(f)}
+        if robot_results and hasattr(retargeter, "evaluate"):
+            metrics = retargeter.evaluate(robot_results, np.array(human_gaps, dtype=float), robot_frames)
+            r.robot = {k: float(metrics[k]) for k in ROBOT_METRICS}
         clock_err = np.abs(np.array(scoring.clock_offsets, dtype=float))
         r.clock_offset_error_ms = float(np.median(clock_err)) / 1e6 if clock_err.size else float("nan")
 
@@ -563,10 +576,6 @@ class _TruthIndex:
                     self._by_stamp[(imu, int(stamp))] = record
         return self._by_stamp.get(key)
 
-
-def _robot_finger(human: str) -> str | None:
-    """The LEAP finger a human finger drives (the LEAP has no little finger)."""
-    return {"index": "index", "middle": "middle", "ring": "ring"}.get(human)
 
 
 def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue") -> None:

@@ -34,6 +34,9 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     assert s["fingertip_error_mean_mm"] < 15.0, s
     assert s["mesh_error_mean_mm"] < 6.0, s
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
+    # The LEAP, from its own kinematics against the human's true pulp gaps.
+    robot = s["leap_robot"]
+    assert robot["pinch_success"] >= 0.8 and robot["false_close"] <= 0.1, robot
     assert s["wrist_error_median_mm"] < 5.0, s
     # The tracker offset is found with confidence, and the client's clock estimate is near the truth (0).
     assert s["tracker_offset_confidence"] > 0.8, s

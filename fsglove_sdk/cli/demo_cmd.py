@@ -47,7 +47,8 @@ def summary_rows(report) -> list[tuple[str, ...]]:
     row("wrist position error median / p95", lambda h: f"{pct(h.wrist_error_mm, 50):.1f} / {pct(h.wrist_error_mm, 95):.1f} mm")
     row("held-out pinch distance (median per finger)", lambda h: " ".join(f"{v:.1f}" for v in h.pinch_mm.values()) + " mm")
     row("online refinement: largest correction", lambda h: f"{h.refinement_deg:.2f}°")
-    row("LEAP pinch closed (index/middle/ring)", lambda h: " ".join(f"{100 * v:.0f}%" for v in h.robot_pinch.values()))
+    row("LEAP pinch success / false closures (robot kinematics)", lambda h: f"{100 * h.robot.get('pinch_success', float('nan')):.0f}% / {100 * h.robot.get('false_close', float('nan')):.1f}%")
+    row("LEAP aperture error / commanded penetration", lambda h: f"{h.robot.get('aperture_err_mm', float('nan')):.1f} / {h.robot.get('penetration_mm', float('nan')):.1f} mm")
     row("LEAP retarget p50 / p99", lambda h: f"{h.retarget_ms[0]:.2f} / {h.retarget_ms[1]:.2f} ms")
     row("β estimated (first 3) vs true", lambda h: f"{np.round(h.calibration.profile.betas[:3], 1)} vs {np.round(h.true_betas[:3], 1)}")
     return rows

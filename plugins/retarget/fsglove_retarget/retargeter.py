@@ -20,7 +20,7 @@ started from the previous frame.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -35,6 +35,7 @@ from fsglove_sdk.plugin_api import API_VERSION, Retargeter
 
 from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
 from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
+from fsglove_retarget.metrics import robot_metrics
 from fsglove_retarget.robot import TIP_SITE, RobotHand, chain_points, load_robot, palm_pose
 from fsglove_retarget.targets import (
     FINGER_KEYPOINTS,
@@ -347,6 +348,24 @@ class MinkRetargeter(Retargeter):
         if self._thumb is not None and max(weights.values(), default=0.0) > 0.0:
             out[self._thumb] = np.full(3, np.nan)
         return out
+
+    def evaluate(self, results: Sequence[RetargetResult], human_gap_m: np.ndarray,
+                 frames: Sequence[Any] | None = None) -> dict[str, Any]:  # fmt: skip
+        """Robot-side metrics of ``results`` (``metrics.robot_metrics``), from the robot's own kinematics.
+
+        Args:
+            results: The commanded frames.
+            human_gap_m: ``(N, 3)`` human thumb–finger pulp gaps for index, middle, ring (surface
+                to surface; ground truth where there is one), m.
+            frames: The hand frames retargeted, for the tip error against ``reference_targets``.
+        """
+        positions = np.array([r.positions for r in results], dtype=float).reshape(len(results), -1)
+        targets = None
+        if frames is not None:
+            tips = self.hand.tip_sites
+            targets = np.array([[self.reference_targets(f).get(n, np.full(3, np.nan)) for n in tips] for f in frames])
+        return robot_metrics(self.hand, positions, human_gap_m, ("index", "middle", "ring"), targets,
+                             self.options.aperture_scale)  # fmt: skip
 
     def step(self, frame: Any) -> RetargetResult:
         """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged)."""
