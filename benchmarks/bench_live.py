@@ -36,25 +36,17 @@ def live_run(stream_s: float, seed: int) -> dict[str, dict[str, float]]:
     with tempfile.TemporaryDirectory() as out:
         report = run_demo(Path(out), seed=seed, stream_s=stream_s)
     figures = {}
-    for hand, h in report.hands.items():
+    for hand, summary in report.summary().items():
+        h = report.hands[hand]
+        # The demo's own summary, plus the figures under the names this benchmark reports.
         figures[hand] = {
-            "ticks": h.ticks,
-            "frames_streamed": h.frames_streamed,
+            **summary,
             "frames_compared": h.frames_compared,
-            "compared_fraction": h.compared_fraction,
             "delivered_fraction": h.frames_streamed / max(1, h.stream_ticks),
-            "stream_gap_frames": h.stream_gap_frames,
-            "too_old": h.too_old,
-            "time_reversals": h.time_reversals,
             "latency_p50_ms": h.e2e_latency_ms[0],
             "latency_p99_ms": h.e2e_latency_ms[1],
-            "input_latency_p50_ms": h.input_latency_ms[0],
-            "input_latency_p99_ms": h.input_latency_ms[1],
-            "retargeted_latency_p99_ms": h.output_latency_ms[1],
-            "client_latency_p99_ms": h.latency_ms[1],
-            "sink_dropped": sum(h.sink_dropped.values()),
+            "too_old": h.too_old,
             **{f"cpu_{stage}_ms": ms for stage, ms in h.stage_cpu_ms.items()},
-            "joint_error_mean_deg": float(h.joint_error_deg.mean()) if h.joint_error_deg.size else float("nan"),
         }
     return figures
 
@@ -76,12 +68,11 @@ def slow_client(duration_s: float) -> dict[str, float]:
                 if time.monotonic() - start > duration_s:
                     break
             counters = client.counters
-            last_s = [a for a in ages[-50:]]
             return {
                 "duration_s": duration_s,
                 "frames_taken": len(ages),
                 "newest_age_ms": ages[-1],
-                "age_p99_last_second_ms": float(np.percentile(last_s, 99)),
+                "age_p99_last_second_ms": float(np.percentile(ages[-50:], 99)),
                 "server_dropped": counters.server_dropped,
                 "gap_events": len(client.gaps),
             }
