@@ -4,6 +4,17 @@ The recording's glove frames run through ``HandTracker`` with the profile given 
 ``--profile`` (or the one stored in the recording) and go to the exporter plugin
 named by ``--to`` (``bvh``, ``openvr``, ``mcap`` or any installed one).
 
+Tracker samples recorded with the take place the wrist: each hand's frames get
+the dorsal tracker pose at their time (interpolated on the host clock the recorder
+stamped both with), the same alignment the live path uses. ``--tracker-body``
+picks the rigid body per hand when the take holds several; ``--no-tracker``
+ignores them. MCAP output keeps every tracker sample up to the last exported frame
+time, also those the recorder wrote after the last glove frame.
+
+A format that holds one hand (BVH) gets one file per hand, ``X_right.bvh`` and
+``X_left.bvh`` for ``-o X.bvh``; when only one hand is exported the file is
+``X.bvh`` exactly.
+
 The output is never one of the inputs and never an existing file without
 ``--force``; it is written under a temporary name and renamed when the export
 ends (also after Ctrl-C or damage in the recording: what was exported is kept).
@@ -33,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--hand", choices=("right", "left"), default=None, help="export only this hand")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="exporter option (VALUE parsed as JSON when it can be, e.g. scale=100, lines=true)")  # fmt: skip
+    p.add_argument("--tracker-body", action="append", default=[], metavar="[HAND=]BODY",
+                   help="tracker rigid body on the dorsum (per hand with HAND=; default: the only body recorded)")  # fmt: skip
+    p.add_argument("--no-tracker", action="store_true", help="ignore recorded tracker samples (wrist at the model's rest position)")
     p.add_argument("--strict", action="store_true",
                    help="refuse a truncated or damaged recording instead of exporting what it holds")  # fmt: skip
     p.add_argument("--force", action="store_true", help="replace an existing output file")
@@ -62,6 +76,39 @@ def _output_for(args: argparse.Namespace, suffix: str, hand: str | None) -> Path
     return base if hand is None else base.with_name(f"{base.stem}_{hand}{base.suffix}")
 
 
+def tracker_bodies(specs: list[str], recorded: list[str]) -> dict[str | None, str]:
+    """``--tracker-body`` values → ``{hand or None (every hand): body}``; the only recorded body by default."""
+    from fsglove_sdk.cli.main import CliError
+
+    out: dict[str | None, str] = {}
+    for spec in specs:
+        hand, eq, body = spec.rpartition("=")
+        if eq and hand not in ("right", "left"):
+            raise CliError(f"--tracker-body {spec!r}: expected BODY or HAND=BODY with HAND right or left")
+        if not body:
+            raise CliError(f"--tracker-body {spec!r}: empty body name")
+        if body not in recorded:
+            raise CliError(f"--tracker-body {spec!r}: the recording holds no samples of body {body!r} "
+                           f"(recorded: {', '.join(recorded) or 'none'})")  # fmt: skip
+        out[hand or None] = body
+    if not out and len(recorded) == 1:
+        out[None] = recorded[0]
+    return out
+
+
+def tracker_buffers(poses: list, bodies: dict[str | None, str]) -> dict[str | None, object]:
+    """One ``PoseBuffer`` per ``bodies`` entry holding every recorded sample of that body (host clock)."""
+    from fsglove_sdk.tracking import PoseBuffer
+
+    out = {}
+    for key, body in bodies.items():
+        buffer = PoseBuffer(body, clock="host", capacity=max(len(poses), 1))
+        for pose in poses:
+            buffer.add(pose)
+        out[key] = buffer
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -89,6 +136,18 @@ def run(args: argparse.Namespace) -> int:
     except (RecordingError, ProfileError) as exc:
         raise CliError(str(exc)) from None
     profiles = {**stored, **given}
+    try:
+        recorded_poses = [] if args.no_tracker else list(recording.tracker_poses())
+    except RecordingError as exc:
+        raise CliError(str(exc)) from None
+    recorded_bodies = sorted({p.body for p in recorded_poses})
+    bodies = tracker_bodies(args.tracker_body, recorded_bodies)
+    if recorded_poses and not bodies:
+        raise CliError(f"{args.recording}: tracker samples of several bodies ({', '.join(recorded_bodies)}); "
+                       "pass --tracker-body [HAND=]BODY or --no-tracker")  # fmt: skip
+    buffers = tracker_buffers(recorded_poses, bodies)
+    tracked = 0
+    last_time_ns: int | None = None
     if recording.truncated:
         print(f"fsglove export: warning: {args.recording} ends early (the recorder did not finish); "
               f"exporting what its complete chunks hold", file=sys.stderr)  # fmt: skip
@@ -125,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
                         raise CliError(f"{hand.value} hand: {exc}") from None
                 key = hand if per_hand_files else None
                 if key not in exporters:
-                    out = _output_for(args, exporter_cls.file_suffix, hand.value if per_hand_files else None)
+                    per_hand = per_hand_files and args.hand is None
+                    out = _output_for(args, exporter_cls.file_suffix, hand.value if per_hand else None)
                     check_output(out, inputs, args.force)
                     extra = {"profiles": list(profiles.values())} if args.to == "mcap" else {}
                     try:
@@ -140,8 +200,20 @@ def run(args: argparse.Namespace) -> int:
                         exporter.write(pose)
                     pending_poses.clear()
                     exporter.write(value)
-                exporter.write(trackers[hand].process(value))
+                buffer = buffers.get(hand.value, buffers.get(None))
+                pose = None if buffer is None else buffer.at(value.frame_time_ns)
+                hand_frame = trackers[hand].process(value, pose)
+                tracked += bool(hand_frame.tracked)
+                exporter.write(hand_frame)
+                last_time_ns = value.frame_time_ns if last_time_ns is None else max(last_time_ns, value.frame_time_ns)
                 written += 1
+            if args.to == "mcap" and exporters and last_time_ns is not None:
+                # Samples the recorder wrote after the last glove frame still belong to the take up to its end.
+                exporter = next(iter(exporters.values()))
+                for pose in pending_poses:
+                    if pose.host_time_ns <= last_time_ns:
+                        exporter.write(pose)
+                pending_poses.clear()
         keep = True
     except KeyboardInterrupt:
         keep = True
@@ -152,6 +224,14 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for exporter in exporters.values():
             exporter.close()
+        if keep and written and per_hand_files and args.hand is None and len(outputs) == 1:
+            # One hand in the take: the file is the name given, not NAME_hand.
+            single = _output_for(args, exporter_cls.file_suffix, None)
+            try:
+                check_output(single, inputs, args.force)
+                outputs[0].target = single
+            except CliError as exc:
+                print(f"fsglove export: warning: {exc}; keeping {outputs[0].target}", file=sys.stderr)
         for pending in outputs:
             if keep and written:
                 pending.commit()
@@ -163,6 +243,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"fsglove export: warning: skipped a message: {reason}", file=sys.stderr)
     if not written:
         raise CliError(f"{args.recording}: no glove frames" + (f" of the {args.hand} hand" if args.hand else "") + " to export")
+    if recorded_poses:
+        print(f"{tracked} of {written} frames tracked ({len(recorded_poses)} tracker samples of {', '.join(recorded_bodies)})")
     for pending in outputs:
         print(f"wrote {pending.target}")
     return 0

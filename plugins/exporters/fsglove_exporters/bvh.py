@@ -99,7 +99,8 @@ class BvhExporter(Exporter):
         rotation_order: Euler channel order, default ``"ZXY"`` (twist about the bone, x, is the middle angle).
         joint_names: 16 names in MANO joint order (default Mixamo style for the hand).
         scale: Length unit per metre (1 = metres, 100 = centimetres), default 1.
-        frame_time: Seconds per frame; default from the first two frames' times (1/100 s for one frame).
+        frame_time: Seconds per frame; default the take's mean frame interval, ``(last − first) / (frames − 1)``
+            over every frame written (1/100 s for one frame), so two hands of one take get the same rate.
         hand: Keep only this hand's frames (default: the first frame's hand; other hands are an error).
         model, mano_dir: Hand model choice (see ``HandModels``).
     """
@@ -128,6 +129,7 @@ class BvhExporter(Exporter):
         self._count_at = 0
         self._time_at = 0
         self._first_ns: int | None = None
+        self._last_ns: int | None = None
         self._closed = False
 
     def _open(self, frame: HandFrame) -> None:
@@ -155,8 +157,7 @@ class BvhExporter(Exporter):
         if self._file is None:
             self._open(frame)
             self._first_ns = frame.frame_time_ns
-        elif self._frames == 1 and self._frame_time is None:
-            self._frame_time = max(frame.frame_time_ns - (self._first_ns or 0), 1) / 1e9
+        self._last_ns = frame.frame_time_ns
         self._models.skeleton(frame)
         local = local_rotations(frame.pose)
         deg = np.rad2deg(matrix_to_euler(local, self.order))
@@ -174,9 +175,17 @@ class BvhExporter(Exporter):
         self._file.seek(self._count_at)
         self._file.write(f"{self._frames}".ljust(_FRAMES_WIDTH))
         self._file.seek(self._time_at)
-        self._file.write(f"{float(self._frame_time or 0.01):.9g}".ljust(_FRAMES_WIDTH))
+        self._file.write(f"{self.frame_time_s():.9g}".ljust(_FRAMES_WIDTH))
         self._file.seek(end)
         self._file.flush()
+
+    def frame_time_s(self) -> float:
+        """The ``Frame Time:`` written: the option, else the mean interval of the frames so far, s."""
+        if self._frame_time is not None:
+            return float(self._frame_time)
+        if self._frames < 2 or self._first_ns is None or self._last_ns is None:
+            return 0.01
+        return max(self._last_ns - self._first_ns, 1) / 1e9 / (self._frames - 1)
 
     def flush(self) -> None:
         """Patch the frame count and push what was written to the OS."""

@@ -10,6 +10,11 @@ origin; each finger's metacarpal (``*Finger0``) starts at the wrist joint and
 turns with the palm; ``Aux_*`` bones are children of Root holding the distal
 bone of each finger in root space.
 
+Validity: each frame carries ``joint_valid`` (16 booleans, MANO joint order) and
+``bone_valid`` (31 booleans, bone order): False where the rotation rests on a stale
+or missing IMU (the last good rotation is held there), so a consumer can tell
+held bones from measured ones.
+
 ``.json``: one document ``{header..., "frames": [...]}``. ``.jsonl`` (or option
 ``lines``): a header line, then one frame per line, each written as it arrives.
 The document is described by ``schemas/openvr_skeleton.schema.json``.
@@ -84,6 +89,21 @@ def bone_world_poses(world_R: np.ndarray, world_p: np.ndarray, tips: np.ndarray)
     distal = [4] + [9 + 5 * n for n in range(4)]
     R[26:31], p[26:31] = R[distal], p[distal]
     return R, p
+
+
+_BONE_JOINT = np.array(
+    [0, 0] + list(FINGER_JOINTS["thumb"]) + [FINGER_JOINTS["thumb"][-1]]
+    + [j for f in _DIGIT_FINGERS[1:] for j in (0, *FINGER_JOINTS[f], FINGER_JOINTS[f][-1])]
+    + [FINGER_JOINTS[f][-1] for f in _DIGIT_FINGERS]
+)  # fmt: skip
+"""MANO joint whose rotation each bone carries (Root's entry is unused: Root is the fixed origin)."""
+
+
+def bone_validity(joint_valid: np.ndarray) -> np.ndarray:
+    """``(31,)`` bone validity from ``(16,)`` MANO joint validity: a bone is valid when its joint is; Root always."""
+    valid = np.asarray(joint_valid, dtype=bool)[_BONE_JOINT]
+    valid[0] = True
+    return valid
 
 
 def parent_relative(R: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,6 +206,8 @@ class OpenVrExporter(Exporter):
             "hand": frame.hand.value,
             "motion_range": self.motion_range,
             "tracked": bool(frame.tracked),
+            "joint_valid": [bool(v) for v in frame.joint_valid],
+            "bone_valid": [bool(v) for v in bone_validity(frame.joint_valid)],
             "bones": [
                 {"position": [float(p[b, 0]), float(p[b, 1]), float(p[b, 2]), 1.0], "orientation": [float(v) for v in q[b]]}
                 for b in range(31)

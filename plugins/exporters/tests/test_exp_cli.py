@@ -55,7 +55,7 @@ def test_export_needs_a_profile_and_names_bad_input(tmp_path, sim_right, capsys)
     assert "no calibration profile for the right hand" in capsys.readouterr().err
     profile = save_profile(sim_right.profile, tmp_path / "p.json")
     assert main(["export", str(bare), "--to", "bvh", "--profile", str(profile), "-o", str(tmp_path / "x.bvh")]) == 0
-    assert Bvh((tmp_path / "x_right.bvh").read_text()).nframes == 10
+    assert Bvh((tmp_path / "x.bvh").read_text()).nframes == 10  # one hand: the name as given
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"\x00" * 100)
     assert main(["export", str(junk), "--to", "bvh"]) == 2
