@@ -349,7 +349,8 @@ class _HandRun:
     def _calibrate(self, frames) -> tuple[CalibrationResult, list]:
         session = CalibrationSession()
         calib_frames = []
-        limit = self.calibration_s + PHASE_MARGIN_S
+        # The session plays in real time; twice its length is more than any delivery delay explains.
+        limit = 2 * self.calibration_s + PHASE_MARGIN_S
         deadline = time.monotonic() + limit
         try:
             for frame in frames:
