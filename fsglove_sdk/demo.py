@@ -55,8 +55,8 @@ from fsglove_sdk.sim.glove import SimulatedGlove
 from fsglove_sdk.tracking import PoseAligner, dorsal_angular_speed, estimate_time_offset, tracker_angular_speed
 from fsglove_sdk.transport.client_source import GrpcGloveSource
 
-TRACKER_WAIT_S = 0.01
-"""How long a glove frame waits for the tracker pose of its instant (the tracker's latency differs)."""
+TRACKER_HOLD_S = 0.02
+"""A glove frame up to this much newer than the newest tracker pose gets that pose (the tracker lags a few ms)."""
 
 START_S = 60.0
 """Deadline for a hand's process to start its server and client and see every port open."""
@@ -352,15 +352,20 @@ class _HandRun:
         # The session plays in real time; twice its length is more than any delivery delay explains.
         limit = 2 * self.calibration_s + PHASE_MARGIN_S
         deadline = time.monotonic() + limit
+        shown = None
+        progress = None
         try:
             for frame in frames:
                 calib_frames.append(frame)
-                progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, timeout_s=TRACKER_WAIT_S))
-                self.emit("progress", (self.hand, progress))
+                progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, hold_s=TRACKER_HOLD_S))
+                if (progress.step.name, progress.state) != shown:  # the UI needs changes, not every frame
+                    shown = (progress.step.name, progress.state)
+                    self.emit("progress", (self.hand, progress))
                 if session.complete:
                     break
                 if time.monotonic() > deadline:
-                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s")
+                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s "
+                                                            f"(last: {progress.message or progress.state.value})")  # fmt: skip
         except SourceIdleError as exc:
             raise self._fail("calibration capture", f"the stream went silent during step {session.current.name} ({exc})") from None
         if not session.complete:
