@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) --upgrade pip
 	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e '.[pc,dev,viewer]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget -e plugins/leap_hardware
+	$(PIP_INSTALL) -e '.[pc,dev,viewer,batch]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget -e plugins/leap_hardware
 	touch $(STAMP)
 
 install: $(STAMP)
