@@ -1,0 +1,253 @@
+"""fsglove batch: inputs, QA figures, resumable manifest, failures kept to their own task.
+
+Real recordings (simulated motion written by the real MCAP exporter), real worker processes,
+a real local Ray cluster; the BVH is read back by the independent ``bvh`` parser.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from batch_sim import SIM_RESIDUALS, write_sim_recording
+from bvh import Bvh
+
+from fsglove_sdk.batch import MANIFEST_NAME, InputError, LocalEngine, expand_inputs, run_batch
+from fsglove_sdk.batch.inputs import LocalCopy, content_hash, read_list_file
+from fsglove_sdk.batch.qa import calibration_qa, stream_qa
+
+ROOT = Path(__file__).resolve().parent.parent
+FSGLOVE = [sys.executable, "-m", "fsglove_sdk.cli.main"]
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory) -> Path:
+    """Two 1-s two-hand recordings and one that is not an MCAP file."""
+    d = tmp_path_factory.mktemp("archive")
+    for i in range(2):
+        write_sim_recording(d / f"take{i}.mcap", duration_s=1.0, seed=i)
+    bad = d / "broken.mcap"
+    bad.write_bytes(b"\x00" * 64 + (d / "take0.mcap").read_bytes()[64:2000])
+    return d
+
+
+@pytest.fixture(scope="module")
+def local_engine():
+    engine = LocalEngine(2)
+    yield engine
+    engine.close()
+
+
+def _manifest(out: Path) -> dict:
+    return json.loads((out / MANIFEST_NAME).read_text())
+
+
+def test_stream_qa_counts_gaps_and_stale_share() -> None:
+    t = np.arange(100, dtype=np.int64) * 10_000_000
+    t[60:] += 250_000_000  # one 260-ms interval: a gap of 250 ms at 100 Hz
+    stale = np.zeros((100, 16), dtype=bool)
+    stale[:10, 3] = True
+    qa = stream_qa(t, stale, np.zeros((100, 16), dtype=bool))
+    assert qa["frames"] == 100 and qa["gaps"] == 1
+    assert qa["gap_s"] == pytest.approx(0.25, abs=1e-9)
+    assert qa["rate_hz"] == pytest.approx(100.0)
+    assert qa["stale_share"] == pytest.approx(10 / 1600)
+
+
+def test_calibration_qa_reads_the_profile_residuals() -> None:
+    qa = calibration_qa(SIM_RESIDUALS)
+    assert (qa["calib_heading_spread_deg"], qa["calib_hold_residual_max_deg"], qa["calib_hinge_residual_max_deg"]) == (2.5, 0.9, 3.2)
+    assert qa["calib_warnings"] == 1 and np.isnan(qa["calib_pinch_gap_max_mm"])
+    assert np.isnan(calibration_qa({})["calib_heading_spread_deg"])
+
+
+def test_inputs_paths_globs_folders_file_and_memory_urls(archive: Path, tmp_path: Path) -> None:
+    import fsspec
+
+    takes = [str(archive / f"take{i}.mcap") for i in range(2)]
+    assert expand_inputs([str(archive / "take*.mcap")]) == takes
+    assert expand_inputs([f"file://{archive}/take1.mcap", takes[0], takes[0]]) == takes
+    assert len(expand_inputs([str(archive)])) == 3
+    listing = tmp_path / "inputs.txt"
+    listing.write_text(f"# the archive\n{takes[1]}\n\n{archive}/take0.mcap  # first\n")
+    assert read_list_file(str(listing)) == [takes[1], f"{archive}/take0.mcap"]
+    with pytest.raises(InputError, match="nope.mcap: no such recording"):
+        expand_inputs([str(archive / "nope.mcap")])
+    fs = fsspec.filesystem("memory")
+    fs.pipe("/arch/a.mcap", Path(takes[0]).read_bytes())
+    assert expand_inputs(["memory://arch/*.mcap"]) == ["memory:///arch/a.mcap"]
+    with LocalCopy("memory://arch/a.mcap", str(tmp_path)) as copy:
+        assert Path(copy.path).read_bytes() == Path(takes[0]).read_bytes()
+        assert copy.sha256 == content_hash(takes[0])
+        staged = copy.path
+    assert not os.path.exists(staged)
+
+
+def test_batch_outputs_match_the_one_process_path_and_a_broken_file_fails_alone(archive: Path, tmp_path: Path, local_engine) -> None:
+    from fsglove_sdk.hand import load_hand_model
+    from fsglove_sdk.hand_stream import HandTracker
+    from fsglove_sdk.plugin_api import GROUP_RETARGETERS
+    from fsglove_sdk.registry import load
+    from fsglove_sdk.sources import open_source
+
+    out = tmp_path / "out"
+    report = run_batch([str(archive)], out, ["bvh", "openvr"], ["leap_right"], local_engine)
+    assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"]
+    assert report.failed == ["broken/recording"]
+    m = _manifest(out)
+    assert "not an MCAP file" in m["tasks"]["broken/recording"]["error"]
+    right = m["tasks"]["take0/right"]
+    assert right["sha256"] == content_hash(str(archive / "take0.mcap"))
+    assert sorted(right["outputs"]) == ["take0/take0_right.bvh", "take0/take0_right.json", "take0/take0_right_leap_right.npz"]
+    assert "take0/take0_left_leap_right.npz" not in m["tasks"]["take0/left"]["outputs"]  # a right robot takes the right hand only
+    qa = right["qa"]
+    assert qa["frames"] == 100 and qa["gaps"] == 0 and qa["stale_share"] == 0.0 and qa["calib_hinge_residual_max_deg"] == 3.2
+    assert np.isfinite(qa["leap_right_tip_err_mm"]) and qa["leap_right_held_frames"] == 0
+    with open(out / "take0" / "take0_right.bvh") as f:
+        assert Bvh(f.read()).nframes == 100
+    # The same hand, retargeted in this process, gives the same joint trajectory.
+    source = open_source(f"replay:{archive / 'take0.mcap'},speed=max,hand=right")
+    with source:
+        tracker = HandTracker(source.profiles()[source.hand], load_hand_model(source.hand))
+        retargeter = load(GROUP_RETARGETERS, "mink")("leap_right")
+        expected = np.array([retargeter.step(tracker.process(f)).positions for f in source.frames()])
+    with np.load(out / "take0" / "take0_right_leap_right.npz") as z:
+        np.testing.assert_allclose(z["positions"], expected, atol=1e-9)
+    table = (out / "qa.csv").read_text().splitlines()
+    assert len(table) == 6 and table[0].startswith("recording,hand,status,error")
+    assert json.loads((out / "summary.json").read_text())["status"] == {"done": 4, "failed": 1}
+
+
+def test_rerun_skips_done_redoes_changed_and_retries_failed_on_request(archive: Path, tmp_path: Path, local_engine) -> None:
+    d = tmp_path / "arch"
+    d.mkdir()
+    for name in ("take0.mcap", "take1.mcap", "broken.mcap"):
+        (d / name).write_bytes((archive / name).read_bytes())
+    out = tmp_path / "out"
+    first = run_batch([str(d)], out, ["bvh"], [], local_engine)
+    assert len(first.done) == 4 and first.failed == ["broken/recording"]
+    stamp = (out / "take1" / "take1_left.bvh").stat().st_mtime_ns
+    again = run_batch([str(d)], out, ["bvh"], [], local_engine)
+    assert again.done == [] and again.failed == [] and again.planned == 0 and len(again.skipped) == 5
+    write_sim_recording(d / "take0.mcap", duration_s=0.5, seed=7)  # new content under the same name
+    changed = run_batch([str(d)], out, ["bvh"], [], local_engine)
+    assert sorted(changed.done) == ["take0/left", "take0/right"] and changed.planned == 1
+    assert _manifest(out)["tasks"]["take0/right"]["qa"]["frames"] == 50
+    assert (out / "take1" / "take1_left.bvh").stat().st_mtime_ns == stamp
+    (d / "broken.mcap").write_bytes((archive / "take1.mcap").read_bytes())
+    os.utime(d / "broken.mcap", ns=(1, 1))
+    retried = run_batch([str(d)], out, ["bvh"], [], local_engine, retry_failed=True)
+    assert sorted(retried.done) == ["broken/left", "broken/right"]
+    more = run_batch([str(d)], out, ["bvh", "openvr"], [], local_engine)  # new parameters: everything again
+    assert len(more.done) == 6
+
+
+def test_memory_urls_are_staged_by_the_driver(archive: Path, tmp_path: Path, local_engine) -> None:
+    import fsspec
+
+    fsspec.filesystem("memory").pipe("/batchtest/m.mcap", (archive / "take1.mcap").read_bytes())
+    out = tmp_path / "out"
+    report = run_batch(["memory://batchtest/m.mcap"], out, ["openvr"], [], local_engine, hands=("left",))
+    assert report.done == ["m/left"]
+    assert json.loads((out / "m" / "m_left.json").read_text())
+    assert not list((out / ".staging").iterdir())
+
+
+def _kill_mid_run(args: list[str], out: Path, timeout_s: float) -> set[str]:
+    """Start ``fsglove batch``, kill its driver (and its process group) once a task is done; the done keys then."""
+    proc = subprocess.Popen([*FSGLOVE, "batch", *args, "--out", str(out), "--quiet"], cwd=ROOT, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            path = out / MANIFEST_NAME
+            if path.exists() and any(t["status"] == "done" for t in json.loads(path.read_text())["tasks"].values()):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the batch ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # the workers (and a local Ray cluster) it started
+        except ProcessLookupError:
+            pass
+    return {k for k, t in _manifest(out)["tasks"].items() if t["status"] == "done"}
+
+
+def _assert_resumes(archive_dir: Path, out: Path, args: list[str], done_before: set[str], total: int) -> None:
+    stamps = {}
+    m = _manifest(out)
+    for key in done_before:
+        for o in m["tasks"][key]["outputs"]:
+            st = (out / o).stat()
+            stamps[o] = (st.st_ino, st.st_mtime_ns)
+    assert 0 < len(done_before) < total
+    run = subprocess.run([*FSGLOVE, "batch", *args, "--out", str(out), "--quiet"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert f"{total - len(done_before)} done, 0 failed, {len(done_before)} skipped" in run.stdout
+    for o, stamp in stamps.items():
+        st = (out / o).stat()
+        assert (st.st_ino, st.st_mtime_ns) == stamp, f"{o} was rewritten"
+    tasks = _manifest(out)["tasks"]
+    assert len(tasks) == total and all(t["status"] == "done" for t in tasks.values())
+    assert not [p for p in out.rglob(".*partial-*")]
+
+
+@pytest.fixture(scope="module")
+def six_takes(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("six")
+    for i in range(6):
+        write_sim_recording(d / f"t{i}.mcap", duration_s=1.0, seed=20 + i)
+    return d
+
+
+def test_killed_local_driver_resumes_without_losing_or_redoing_done_work(six_takes: Path, tmp_path: Path) -> None:
+    args = [str(six_takes), "--to", "bvh", "--robot", "leap_right,leap_left", "--engine", "local", "--workers", "1"]
+    out = tmp_path / "out"
+    done_before = _kill_mid_run(args, out, 120)
+    _assert_resumes(six_takes, out, args, done_before, 12)
+
+
+def test_ray_cluster_runs_the_batch_and_a_broken_file_fails_alone(archive: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    from fsglove_sdk.batch import RayEngine
+
+    engine = RayEngine(2)
+    try:
+        report = run_batch([str(archive)], tmp_path / "out", ["bvh"], ["leap_left"], engine)
+    finally:
+        engine.close()
+    assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"]
+    assert report.failed == ["broken/recording"]
+    m = _manifest(tmp_path / "out")
+    assert "not an MCAP file" in m["tasks"]["broken/recording"]["error"]
+    assert {t["worker"]["pid"] for k, t in m["tasks"].items() if t["status"] == "done"} - {os.getpid()}
+    assert m["tasks"]["take1/left"]["qa"]["leap_left_held_frames"] == 0
+
+
+def test_killed_ray_driver_resumes_without_losing_or_redoing_done_work(six_takes: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    args = [str(six_takes), "--to", "bvh", "--robot", "leap_right,leap_left", "--engine", "ray", "--workers", "1"]
+    out = tmp_path / "out"
+    done_before = _kill_mid_run(args, out, 180)
+    _assert_resumes(six_takes, out, args, done_before, 12)
+
+
+def test_cli_refuses_bad_options(tmp_path: Path) -> None:
+    run = subprocess.run([*FSGLOVE, "batch", str(tmp_path / "none.mcap"), "--to", "bvh", "--out", str(tmp_path / "o")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 2 and "none.mcap: no such recording" in run.stderr
+    run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--to", "nosuchformat", "--out", str(tmp_path / "o")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 2 and "nosuchformat" in run.stderr
+    run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and "nothing to make" in run.stderr
