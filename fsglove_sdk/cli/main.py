@@ -39,6 +39,7 @@ COMMAND_MODULES = (
     "fsglove_sdk.cli.report_cmd",
     "fsglove_sdk.cli.recover_cmd",
     "fsglove_sdk.cli.batch_cmd",
+    "fsglove_sdk.cli.stream_cmd",
 )
 
 

@@ -26,26 +26,11 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-
 from fsglove_sdk import __version__ as sdk_version
 from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
-from fsglove_sdk.hand.fast import FastHand
-from fsglove_sdk.hand.model_data import (
-    FINGERS,
-    JOINT_NAMES,
-    JOINT_PARENTS,
-    KP_INDEX_1,
-    KP_LITTLE_1,
-    KP_MIDDLE_1,
-    KP_RING_1,
-    KP_THUMB_1,
-    KP_WRIST,
-)
 from fsglove_sdk.hand_stream import HandFrame
 from fsglove_sdk.plugin_api import Exporter
-from fsglove_sdk.rotations import axis_angle_to_quat
 
 from fsglove_exporters import __version__
 from fsglove_exporters.codec import (
@@ -57,18 +42,14 @@ from fsglove_exporters.codec import (
     encode_hand_frame,
     encode_rigid_body,
 )
-from fsglove_exporters.foxglove import FRAME_TRANSFORMS_SCHEMA, SCENE_UPDATE_SCHEMA, bones_entity, frame_transform, mesh_entity
+from fsglove_exporters.foxglove import FRAME_TRANSFORMS_SCHEMA, SCENE_UPDATE_SCHEMA
+from fsglove_exporters.hand_scene import BONES, WORLD_FRAME, HandScene, joint_frame_id
 from fsglove_exporters.models import HandModels
-from fsglove_exporters.skeleton import TIP_PARENTS
 
 PROFILE_METADATA_PREFIX = "fsglove.profile."
 """Metadata record ``fsglove.profile.<hand>`` holds ``{"profile": <profile JSON>}``."""
 RECORDING_METADATA = "fsglove.recording"
-WORLD_FRAME = "world"
-KP_FINGER_BASES = (KP_THUMB_1, KP_INDEX_1, KP_MIDDLE_1, KP_RING_1, KP_LITTLE_1)
-
-BONES = np.array([(KP_WRIST if i == 0 else base + i - 1, base + i) for base in KP_FINGER_BASES for i in range(4)])
-"""``(20, 2)`` keypoint pairs of the bones: wrist → finger base, then along each finger to its tip."""
+__all__ = ["BONES", "WORLD_FRAME", "McapExporter", "joint_frame_id", "topic_for"]
 
 
 def topic_for(kind: str, name: str) -> str:
@@ -78,11 +59,6 @@ def topic_for(kind: str, name: str) -> str:
     if kind == "tracker":
         return f"/tracker/{name}"
     return f"/hand/{name}/{kind}"
-
-
-def joint_frame_id(hand: HandSide, joint: int) -> str:
-    """TF frame of MANO joint ``joint`` of ``hand`` (``right_wrist``, ``right_index1`` ...)."""
-    return f"{hand.value}_{JOINT_NAMES[joint]}"
 
 
 class _DirectFile:
@@ -144,8 +120,7 @@ class McapExporter(Exporter):
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
-        self._fast: dict[HandSide, FastHand] = {}
-        self._last_mesh_ns: dict[HandSide, int] = {}
+        self._scene = HandScene(self._models, self.mesh_period_ns)
         self._chunk_opened = time.monotonic()
         self._closed = False
         self.counts: dict[str, int] = {}
@@ -200,31 +175,9 @@ class McapExporter(Exporter):
 
     def _write_hand(self, frame: HandFrame) -> None:
         hand, t = frame.hand, frame.frame_time_ns
-        skel = self._models.skeleton(frame)
         self._add(topic_for("pose", hand.value), HAND_POSE_SCHEMA, t, encode_hand_frame(frame))
-        local_q = axis_angle_to_quat(np.asarray(frame.pose, dtype=float))
-        transforms = [frame_transform(t, WORLD_FRAME, joint_frame_id(hand, 0), frame.world_p_wrist, frame.world_q_wrist)]
-        for j in range(1, 16):
-            transforms.append(frame_transform(t, joint_frame_id(hand, int(JOINT_PARENTS[j])), joint_frame_id(hand, j),
-                                              skel.parent_p_joint[j], local_q[j]))  # fmt: skip
-        for f, finger in enumerate(FINGERS):
-            transforms.append(frame_transform(t, joint_frame_id(hand, int(TIP_PARENTS[f])), f"{hand.value}_{finger}_tip",
-                                              skel.distal_p_tip[f], np.array([1.0, 0.0, 0.0, 0.0])))  # fmt: skip
-        self._add(topic_for("tf", hand.value), FRAME_TRANSFORMS_SCHEMA, t, {"transforms": transforms})
-        entities = [bones_entity(t, WORLD_FRAME, f"{hand.value}_bones", np.asarray(frame.keypoints, dtype=float)[BONES])]
-        last = self._last_mesh_ns.get(hand)
-        # Frames between mesh updates carry only the bones entity, so the last mesh stays shown.
-        if self.mesh_period_ns and (last is None or t - last >= self.mesh_period_ns):
-            self._last_mesh_ns[hand] = t
-            model = self._models.model(hand)
-            vertices = frame.vertices
-            if vertices is None:
-                fast = self._fast.get(hand)
-                if fast is None:
-                    fast = self._fast[hand] = FastHand(model, skel.betas)
-                vertices = fast.forward(frame.pose, transl=np.asarray(frame.world_p_wrist) - skel.rest_joints[0])[0]
-            entities.append(mesh_entity(t, WORLD_FRAME, f"{hand.value}_mesh", vertices, model.faces))
-        self._add(topic_for("scene", hand.value), SCENE_UPDATE_SCHEMA, t, {"deletions": [], "entities": entities})
+        self._add(topic_for("tf", hand.value), FRAME_TRANSFORMS_SCHEMA, t, self._scene.transforms(frame))
+        self._add(topic_for("scene", hand.value), SCENE_UPDATE_SCHEMA, t, self._scene.scene(frame, self._scene.mesh_due(frame)))
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS."""

@@ -1,0 +1,75 @@
+"""A minimal Foxglove WebSocket protocol client for the tests (the ``websockets`` package, not the SDK).
+
+Speaks the protocol's ops as documented by Foxglove: ``serverInfo`` and ``advertise``
+(JSON text), ``subscribe`` (JSON text from the client), ``messageData`` (binary:
+opcode 0x01, uint32 subscription id, uint64 log time, payload; little endian).
+"""
+
+import json
+import struct
+import time
+
+from websockets.sync.client import connect
+
+SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
+MESSAGE_DATA = 0x01
+
+
+class FoxgloveClient:
+    def __init__(self, url, timeout_s=10.0):
+        self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s, max_size=None).__enter__()
+        self.server_info = None
+        self.channels = {}
+        self._subscriptions = {}
+
+    def _handle_text(self, text):
+        msg = json.loads(text)
+        if msg["op"] == "serverInfo":
+            self.server_info = msg
+        elif msg["op"] == "advertise":
+            for ch in msg["channels"]:
+                self.channels[ch["topic"]] = ch
+
+    def wait_for_topics(self, topics, timeout_s=10.0):
+        """Read server messages until every topic is advertised."""
+        deadline = time.monotonic() + timeout_s
+        while not set(topics) <= set(self.channels):
+            left = deadline - time.monotonic()
+            assert left > 0, f"not advertised: {set(topics) - set(self.channels)}; have {sorted(self.channels)}"
+            try:
+                msg = self.ws.recv(timeout=left)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                self._handle_text(msg)
+
+    def subscribe(self, topics):
+        subs = []
+        for topic in topics:
+            sub_id = len(self._subscriptions) + 1
+            self._subscriptions[sub_id] = topic
+            subs.append({"id": sub_id, "channelId": self.channels[topic]["id"]})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def messages(self, count, timeout_s=10.0):
+        """``count`` decoded ``messageData`` as ``(topic, log_time_ns, decoded JSON, receive monotonic ns)``."""
+        out = []
+        deadline = time.monotonic() + timeout_s
+        while len(out) < count:
+            left = deadline - time.monotonic()
+            assert left > 0, f"got {len(out)} of {count} messages"
+            try:
+                msg = self.ws.recv(timeout=left)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                self._handle_text(msg)
+                continue
+            received = time.monotonic_ns()
+            assert msg[0] == MESSAGE_DATA, f"unexpected binary opcode {msg[0]}"
+            sub_id, log_time = struct.unpack_from("<IQ", msg, 1)
+            out.append((self._subscriptions[sub_id], log_time, json.loads(msg[13:]), received))
+        return out
+
+    def close(self):
+        self.ws.close()
