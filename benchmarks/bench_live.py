@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fsglove_sdk.demo import DemoError
+
 
 def live_run(stream_s: float, seed: int) -> dict[str, dict[str, float]]:
     from fsglove_sdk.demo import run_demo
@@ -94,6 +96,8 @@ def main() -> int:
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if condition == "busy" else None
         try:
             results[condition] = live_run(args.stream, seed=args.seed)
+        except DemoError as exc:  # a run that failed is a result too: say why, go on with the next
+            results[condition] = {"error": str(exc)}
         finally:
             if busy is not None:
                 busy.kill()
@@ -103,6 +107,9 @@ def main() -> int:
               "→input p99 ms", "→retargeted p99 ms", "CPU hand/retarget ms")  # fmt: skip
     print(" | ".join(header))
     for condition, hands in results.items():
+        if "error" in hands:
+            print(f"{condition} | failed: {hands['error']}")
+            continue
         for hand, f in hands.items():
             print(" | ".join([
                 condition, hand, f"{f['frames_streamed']} ({100 * f['delivered_fraction']:.0f}%)",
