@@ -34,12 +34,14 @@ from fsglove_sdk.datamodel import GloveFrame, HandSide, ImuStatus
 from fsglove_sdk.hand_stream import HandFrame
 from fsglove_sdk.plugin_api import Exporter
 
+from fsglove_exporters.address import DEFAULT_HOST, parse_address
 from fsglove_exporters.codec import time_of
 from fsglove_exporters.foxglove import FRAME_TRANSFORMS_SCHEMA, SCENE_UPDATE_SCHEMA
 from fsglove_exporters.hand_scene import HandScene
 from fsglove_exporters.models import HandModels
 
-DEFAULT_HOST = "127.0.0.1"
+__all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "FoxgloveLiveSink", "imu_health", "joint_state", "parse_address"]
+
 DEFAULT_PORT = 8765
 """Foxglove's default WebSocket port."""
 
@@ -71,22 +73,6 @@ JOINT_STATE_SCHEMA: dict[str, Any] = {
         "position": {"type": "array", "items": {"type": "number"}},
     },
 }
-
-
-def parse_address(text: str | None, default_port: int) -> tuple[str, int]:
-    """``HOST:PORT``, ``HOST`` or ``:PORT`` → ``(host, port)``; a clear ``ValueError`` otherwise."""
-    text = (text or "").strip()
-    host, sep, port_text = text.rpartition(":") if ":" in text else (text, "", "")
-    host = host.strip("[]") or DEFAULT_HOST
-    if not sep:
-        return host, default_port
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ValueError(f"address {text!r}: port {port_text!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"address {text!r}: port {port} is outside 0..65535")
-    return host, port
 
 
 def imu_health(glove: GloveFrame, hand: HandFrame | None) -> dict[str, Any]:
