@@ -44,7 +44,9 @@ class BatchReport:
         done / failed / skipped: Task keys finished now, failed now, and left as they were.
         planned: Recordings (re)planned now.
         wall_s: Driver wall time, s.
-        task_seconds: Compute time of each task finished now (inside the worker), s.
+        task_seconds: Compute time of each conversion task finished now (inside the worker), s.
+        task_cpu_seconds: CPU time of the same tasks, s (below ``task_seconds`` when other work shares the cores).
+        plan_seconds: Compute time of each planning task (hash, hands) run now, s.
         workers: Worker figures by ``host:pid`` (the last report of each: peak RSS MiB, tasks).
         summary: ``qa.summary`` of every task of these inputs.
     """
@@ -55,6 +57,8 @@ class BatchReport:
     planned: int = 0
     wall_s: float = 0.0
     task_seconds: list[float] = field(default_factory=list)
+    task_cpu_seconds: list[float] = field(default_factory=list)
+    plan_seconds: list[float] = field(default_factory=list)
     workers: dict[str, dict[str, Any]] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
 
@@ -213,6 +217,7 @@ def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, st
                         result = {"error": result["error"], "sha256": "", "hands": []}
                 if kind == "plan":
                     report.planned += 1
+                    report.plan_seconds.append(float(result.get("seconds", 0.0)))
                     manifest.inputs[key] = {"sha256": result["sha256"], "hands": result["hands"], "size": result.get("size", 0),
                                             "fingerprint": _fingerprint(key), "error": result.get("error", "")}  # fmt: skip
                     manifest.save()
@@ -220,12 +225,14 @@ def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, st
                     continue
                 entry = {"input": arg["url"], "hand": arg["hand"], "sha256": arg["sha256"], "params": phash,
                          "status": result["status"], "error": result["error"], "outputs": result["outputs"],
-                         "qa": _finite(result["qa"]), "seconds": result["seconds"], "worker": result["worker"],
+                         "qa": _finite(result["qa"]), "seconds": result["seconds"],
+                         "cpu_seconds": result.get("cpu_seconds", 0.0), "worker": result["worker"],
                          "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}  # fmt: skip
                 manifest.tasks[key] = entry
                 manifest.save()
                 (report.done if result["status"] == "done" else report.failed).append(key)
                 report.task_seconds.append(float(result["seconds"]))
+                report.task_cpu_seconds.append(float(result.get("cpu_seconds", 0.0)))
                 w = result.get("worker") or {}
                 if w:
                     wk = f"{w['host']}:{w['pid']}"

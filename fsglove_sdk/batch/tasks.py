@@ -104,9 +104,10 @@ def convert_hand(task: dict[str, Any]) -> dict[str, Any]:
     ``hand``, ``name``, ``out_dir``, ``formats`` (exporter names), ``robots`` (robot configs).
 
     Returns ``status`` (``done``/``failed``), ``error``, ``outputs`` (paths relative to
-    ``out_dir``), ``qa`` (one flat row), ``seconds`` (compute time inside the task), ``worker``.
+    ``out_dir``), ``qa`` (one flat row), ``seconds`` (wall time inside the task), ``cpu_seconds``
+    (this process's CPU time in it), ``worker``.
     """
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     pending: list = []
     try:
         outputs, qa = _convert(task, pending)
@@ -121,8 +122,8 @@ def convert_hand(task: dict[str, Any]) -> dict[str, Any]:
         error = f"{type(exc).__name__}: {exc}"
         if os.environ.get("FSGLOVE_BATCH_DEBUG"):
             error += "\n" + traceback.format_exc()
-    return {"status": status, "error": error, "outputs": outputs, "qa": qa,
-            "seconds": time.perf_counter() - start, "worker": worker_info()}  # fmt: skip
+    return {"status": status, "error": error, "outputs": outputs, "qa": qa, "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - cpu_start, "worker": worker_info()}  # fmt: skip
 
 
 def _convert(task: dict[str, Any], pending: list) -> tuple[list[str], dict[str, Any]]:
