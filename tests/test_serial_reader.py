@@ -17,6 +17,7 @@ from fsglove_sdk.driver.config import GloveConfig, PortConfig, SyncConfig
 from fsglove_sdk.driver.serial_reader import SerialGloveReader
 from fsglove_sdk.driver.source import SerialGloveSource
 from fsglove_sdk.protocol.hi229 import encode_imusol
+from fsglove_sdk.sim.pty_writer import encode_chunk, start_writer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ptys import PtyPair, point_link  # noqa: E402
@@ -53,29 +54,35 @@ def quat_for(k: int, n: int) -> np.ndarray:
     return np.array([np.cos(a), np.sin(a), 0.0, 0.0])
 
 
-class TickWriter(threading.Thread):
-    """Writes frame ``n`` of every IMU each 10 ms, on an absolute schedule."""
+class TickWriter:
+    """Writes frame ``n`` of every IMU each 10 ms from a process of its own (the glove is a device:
+    it must not share this process's interpreter with the reader it feeds)."""
 
     def __init__(self, ptys, imus, bases, n_ticks, skip=frozenset(), corrupt=frozenset()):
-        super().__init__(daemon=True)
-        self.ptys, self.imus, self.bases = ptys, imus, bases
-        self.n_ticks, self.skip, self.corrupt = n_ticks, skip, corrupt
-
-    def run(self) -> None:
-        t0 = time.monotonic()
-        for n in range(self.n_ticks):
-            delay = t0 + n * PERIOD_MS / 1000 - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            for pty, k in zip(self.ptys, self.imus):
-                if (k, n) in self.skip:
+        ticks = []
+        for n in range(n_ticks):
+            frames = []
+            for k in imus:
+                if (k, n) in skip:
+                    frames.append(b"")
                     continue
-                ts = (self.bases[k] + n * PERIOD_MS) % (1 << 32)
+                ts = (bases[k] + n * PERIOD_MS) % (1 << 32)
                 # The id byte deliberately disagrees with the config: the port decides the index.
                 frame = bytearray(encode_imusol(200 + k, ts, quat_for(k, n), gyro=(k, -n, 0.5)))
-                if (k, n) in self.corrupt:
+                if (k, n) in corrupt:
                     frame[6 + 30] ^= 0x40
-                pty.write(bytes(frame))
+                frames.append(bytes(frame))
+            ticks.append(frames)
+        self._chunk = encode_chunk(ticks) + encode_chunk([])
+        self._proc = start_writer([p.master_fd for p in ptys], PERIOD_MS * 1_000_000)
+
+    def start(self) -> None:
+        self._proc.stdin.write(self._chunk)
+        self._proc.stdin.close()
+
+    def join(self) -> None:
+        self._proc.stdout.read()  # the tick reports, until the last tick is written
+        self._proc.wait(30)
 
 
 def test_source_over_16_ptys_flags_exactly_the_lost_samples():

@@ -23,9 +23,7 @@ from __future__ import annotations
 
 import os
 import queue
-import struct
 import subprocess
-import sys
 import threading
 import tty
 from dataclasses import dataclass, replace
@@ -42,7 +40,7 @@ from fsglove_sdk.rotations import quat_to_euler_xyz
 from fsglove_sdk.sim.ground_truth import CORRUPTED, DROPPED, OVERFLOW, SENT, GroundTruth, GroundTruthFrame
 from fsglove_sdk.sim.imu_model import ImuSimulator, NoiseProfile, draw_wearing, get_profile
 from fsglove_sdk.sim.motion import Motion, MotionSpec, generate_motion
-from fsglove_sdk.sim.pty_writer import REPORT
+from fsglove_sdk.sim.pty_writer import REPORT, encode_chunk, start_writer
 
 CHUNK_S = 1.0
 """Seconds of frames the producer computes at a time."""
@@ -106,18 +104,6 @@ class PtyPort:
 class _Tick:
     frames: list[bytes]
     record: GroundTruthFrame
-
-
-def _encode_chunk(ticks: list[_Tick]) -> bytes:
-    """Ticks in the writer process's stdin format (``pty_writer``); ``[]`` encodes the end of the run."""
-    if not ticks:
-        return struct.pack("<I", 0)
-    n_ports = len(ticks[0].frames)
-    lengths = struct.Struct(f"<{n_ports}H")
-    parts = [struct.pack("<I", len(ticks))]
-    parts += [lengths.pack(*map(len, tick.frames)) for tick in ticks]
-    parts += [frame for tick in ticks for frame in tick.frames]
-    return b"".join(parts)
 
 
 class SimulatedGlove:
@@ -277,11 +263,7 @@ class SimulatedGlove:
             producer = None
         else:
             producer = threading.Thread(target=self._producer, name="fsglove-sim-producer", daemon=True)
-        fds = [port.master_fd for port in self._ports]
-        self._writer = subprocess.Popen(
-            [sys.executable, "-m", "fsglove_sdk.sim.pty_writer", str(self.period_ns), *map(str, fds)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds,
-        )  # fmt: skip
+        self._writer = start_writer([port.master_fd for port in self._ports], self.period_ns)
         self._threads = [
             threading.Thread(target=self._feed, args=(first, producer is None), name="fsglove-sim-feed", daemon=True),
             threading.Thread(target=self._collect, name="fsglove-sim-reports", daemon=True),
@@ -321,11 +303,11 @@ class SimulatedGlove:
                 with self._sent_lock:
                     for i, tick in enumerate(chunk):
                         self._sent[index + i] = tick.record
-                pipe.write(_encode_chunk(chunk))
+                pipe.write(encode_chunk([tick.frames for tick in chunk]))
                 pipe.flush()
                 index += len(chunk)
                 chunk = None if complete else self._next_chunk()
-            pipe.write(_encode_chunk([]))
+            pipe.write(encode_chunk([]))
             pipe.close()
         except (BrokenPipeError, ValueError, OSError):
             pass  # the writer process ended (stopped): the reports say how far it got

@@ -23,6 +23,7 @@ import os
 import queue
 import signal
 import struct
+import subprocess
 import sys
 import threading
 import time
@@ -33,6 +34,23 @@ REPORT = struct.Struct("<IqI")
 _COUNT = struct.Struct("<I")
 _AHEAD_CHUNKS = 3
 """Chunks read ahead of the writer; past that, stdin back-pressures the parent."""
+
+
+def encode_chunk(ticks: "list[list[bytes]]") -> bytes:
+    """Ticks (per tick, one frame per port; ``b""`` for none) in the stdin format; ``[]`` ends the run."""
+    if not ticks:
+        return _COUNT.pack(0)
+    lengths = struct.Struct(f"<{len(ticks[0])}H")
+    parts = [_COUNT.pack(len(ticks))]
+    parts += [lengths.pack(*map(len, frames)) for frames in ticks]
+    parts += [frame for frames in ticks for frame in frames]
+    return b"".join(parts)
+
+
+def start_writer(fds: "list[int]", period_ns: int) -> subprocess.Popen:
+    """This module as a process writing to the pty masters ``fds`` every ``period_ns`` (stdin/stdout piped)."""
+    return subprocess.Popen([sys.executable, "-m", "fsglove_sdk.sim.pty_writer", str(period_ns), *map(str, fds)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=fds)  # fmt: skip
 
 
 def read_chunks(stream, n_ports: int, out: "queue.Queue[list[list[bytes]] | None]") -> None:
