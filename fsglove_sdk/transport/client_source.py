@@ -10,6 +10,9 @@ IMU-device → local offset; device times are left as the IMU stamped them.
 
 Sequence jumps, reconnects and server restarts are recorded as ``StreamGap``s.
 
+Frames are asked for in the packed form (``PackedImus``); a server that predates
+it sends ``ImuState``s, and either form is decoded.
+
 Flow control: the stream is a ``Subscribe`` call under credit. The client grants
 ``window`` frames, and one more for each frame its consumer takes, so at most
 ``window`` frames are ever in flight or queued here: a consumer slower than the
@@ -52,8 +55,11 @@ _FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, gr
 """Refusals that retrying cannot fix."""
 
 
-DEFAULT_WINDOW = 4
-"""Frames in flight or queued at most (40 ms at 100 Hz): what a slow consumer's newest frame can lag by."""
+DEFAULT_WINDOW = 3
+"""Frames in flight or queued at most (30 ms at 100 Hz): what a slow consumer's newest frame can lag by, in frames.
+
+Three frames in flight sustain 100 Hz over a link with up to ~30 ms round trip; raise it (``window=``) for a
+slower link or a recorder that must not lose frames."""
 
 DEFAULT_IDLE_S = 10.0
 """Silence after which ``frames()`` gives up, s."""
@@ -64,14 +70,27 @@ class TransportError(RuntimeError):
 
 
 class _Credit:
-    """The request stream of one ``Subscribe`` call: the first grant, then the consumer's."""
+    """The request stream of one ``Subscribe`` call: the first grant, then the consumer's.
 
-    def __init__(self, window: int, max_batch: int = 0) -> None:
+    Credit goes back in steps of half the window, not frame by frame: half the messages
+    (each one wakes threads on both ends), and the server still never has more than
+    ``window`` frames out.
+    """
+
+    def __init__(self, window: int, max_batch: int = 0, packed: bool = True) -> None:
         self._grants: queue.SimpleQueue[int | None] = queue.SimpleQueue()
-        self._first = pb.StreamCredit(frames=window, max_batch=max_batch)
+        self._first = pb.StreamCredit(frames=window, max_batch=max_batch, packed=packed)
         self._closed = False
+        self._step = max(1, window // 2)
+        self._owed = 0
+        self._lock = threading.Lock()
 
     def grant(self, frames: int) -> None:
+        with self._lock:
+            self._owed += frames
+            if self._owed < self._step:
+                return
+            frames, self._owed = self._owed, 0
         self._grants.put(frames)
 
     def close(self) -> None:
@@ -233,7 +252,7 @@ class GrpcGloveSource(Source):
 
     @classmethod
     def from_spec(cls, spec: str) -> "GrpcGloveSource":
-        """``//host:port?token=T&token_file=F&tls=1&ca=ca.pem&server_name=N&queue=1000&window=4&idle=10``."""
+        """``//host:port?token=T&token_file=F&tls=1&ca=ca.pem&server_name=N&queue=1000&window=3&idle=10``."""
         parts = urlsplit("grpc:" + spec.strip())
         if not parts.hostname:
             raise ValueError(f"grpc source {spec!r}: expected //host:port")
@@ -400,7 +419,7 @@ class GrpcGloveSource(Source):
             else:
                 self._credit = credit
                 return _Prepended(first, call)
-        return client.stream()
+        return client.stream(packed=True)
 
     def _run_control(self) -> None:
         next_health = 0.0
