@@ -86,13 +86,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stream", type=float, default=30.0, help="seconds of live stream per run")
     parser.add_argument("--slow-client-s", type=float, default=60.0, help="length of the half-rate client run, s")
-    parser.add_argument("--conditions", default="idle,busy", help="idle, busy or both")
+    parser.add_argument("--conditions", default="idle,busy", help="idle, busy, both, or \"\" for the half-rate client only")
     parser.add_argument("--seed", type=int, default=7, help="first simulated subject (as fsglove demo)")
     parser.add_argument("--json", type=Path, help="write the figures here")
     args = parser.parse_args()
 
     results: dict[str, object] = {}
-    for condition in args.conditions.split(","):
+    for condition in filter(None, args.conditions.split(",")):
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if condition == "busy" else None
         try:
             results[condition] = live_run(args.stream, seed=args.seed)
