@@ -99,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             if not getattr(cls, "live", False):
                 raise CliError(f"--{option}: plugin {plugin!r} is not a live sender")
             try:
-                sinks.append(cls(address, {"model": model, **options[option]}))
+                sinks.append(cls(address, {"model": model, "hands": [profile.hand.value], "robot": args.robot != "none",
+                                           **options[option]}))  # fmt: skip
             except (ValueError, OSError) as exc:
                 raise CliError(f"--{option} {address}: {exc}") from None
             print(f"fsglove stream: {option} → {getattr(sinks[-1], 'url', address)}", flush=True)

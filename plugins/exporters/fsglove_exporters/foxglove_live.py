@@ -17,7 +17,10 @@ topic                        schema                        content, rate
 The messages are the ones the MCAP exporter writes (``HandScene``), so a live
 session and a recording look the same. Message timestamps are the frames' host
 times (ns, the SDK's monotonic clock); the WebSocket log time is the same.
-Channels are advertised when the first frame of a hand arrives. The server runs
+Channels are advertised when the first frame of a hand arrives, or at start for
+the hands named by option ``hands`` (what ``fsglove stream`` does: a client that
+connects while a channel is being added can otherwise be refused its subscription
+by the SDK's server, 0.30). The server runs
 in the SDK's own threads; a client that cannot keep up loses messages there (the
 SDK's bounded per-client queue), never the pipeline.
 """
@@ -102,6 +105,8 @@ class FoxgloveLiveSink(Exporter):
 
     Options:
         mesh_rate_hz: Most mesh updates per second and hand (default 10; 0: bones only).
+        hands: Hands (``"right"``, ``"left"``) whose channels exist from the start.
+        robot: With ``hands``: their robot joint channels exist from the start too.
         name: Server name shown in Foxglove (default ``fsglove``).
         model, mano_dir: Hand model choice (see ``HandModels``).
 
@@ -126,13 +131,21 @@ class FoxgloveLiveSink(Exporter):
             raise ValueError(f"foxglove live: mesh_rate_hz must be >= 0, got {rate}")
         self._scene = HandScene(HandModels(self.options), 0 if rate == 0 else round(1e9 / rate))
         self._context = foxglove.Context()
+        self._channels: dict[str, Any] = {}
+        for hand in self.options.get("hands") or ():
+            side = HandSide.parse(hand).value
+            topics = [(f"/hand/{side}/tf", FRAME_TRANSFORMS_SCHEMA), (f"/hand/{side}/scene", SCENE_UPDATE_SCHEMA),
+                      (f"/glove/{side}/health", IMU_HEALTH_SCHEMA)]  # fmt: skip
+            if self.options.get("robot"):
+                topics.append((f"/robot/{side}/joints", JOINT_STATE_SCHEMA))
+            for topic, schema in topics:
+                self._channel(topic, schema)
         try:
             self._server = foxglove.start_server(name=str(self.options.get("name", "fsglove")), host=host, port=port,
                                                  context=self._context)  # fmt: skip
         except Exception as exc:  # the SDK raises its own error type for bind failures
             raise OSError(f"foxglove live: cannot serve on {host}:{port}: {exc}") from None
         self.host, self.port = host, self._server.port
-        self._channels: dict[str, Any] = {}
         self.sent: dict[str, int] = {}
         self._closed = False
 
@@ -141,11 +154,16 @@ class FoxgloveLiveSink(Exporter):
         """``ws://host:port`` to open in Foxglove (Open connection → Foxglove WebSocket)."""
         return f"ws://{self.host}:{self.port}"
 
-    def _log(self, topic: str, schema: dict[str, Any], time_ns: int, message: dict[str, Any]) -> None:
+    def _channel(self, topic: str, schema: dict[str, Any]) -> Any:
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._channels[topic] = self._foxglove.Channel(topic, schema=schema, context=self._context)
-        channel.log(json.dumps(message, separators=(",", ":"), allow_nan=False).encode(), log_time=max(int(time_ns), 0))
+        return channel
+
+    def _log(self, topic: str, schema: dict[str, Any], time_ns: int, message: dict[str, Any] | bytes) -> None:
+        channel = self._channel(topic, schema)
+        data = message if isinstance(message, bytes) else json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+        channel.log(data, log_time=max(int(time_ns), 0))
         self.sent[topic] = self.sent.get(topic, 0) + 1
 
     def write(self, item: Any) -> None:
@@ -161,7 +179,7 @@ class FoxgloveLiveSink(Exporter):
         t = hand.frame_time_ns if hand is not None else glove.frame_time_ns
         if hand is not None:
             self._log(f"/hand/{side}/tf", FRAME_TRANSFORMS_SCHEMA, t, self._scene.transforms(hand))
-            self._log(f"/hand/{side}/scene", SCENE_UPDATE_SCHEMA, t, self._scene.scene(hand, self._scene.mesh_due(hand)))
+            self._log(f"/hand/{side}/scene", SCENE_UPDATE_SCHEMA, t, self._scene.scene_json(hand, self._scene.mesh_due(hand)))
         if glove is not None:
             self._log(f"/glove/{side}/health", IMU_HEALTH_SCHEMA, t, imu_health(glove, hand))
         if robot is not None:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import json
+
 import numpy as np
 
 from fsglove_sdk.datamodel import HandSide
@@ -42,6 +44,7 @@ BONES = np.array([(KP_WRIST if i == 0 else base + i - 1, base + i) for base in K
 """``(20, 2)`` keypoint pairs of the bones: wrist → finger base, then along each finger to its tip."""
 
 _IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0])
+_POINT_FORMAT = '{"x":%.5f,"y":%.5f,"z":%.5f},'
 
 
 def joint_frame_id(hand: HandSide, joint: int) -> str:
@@ -62,6 +65,7 @@ class HandScene:
         self.mesh_period_ns = int(mesh_period_ns)
         self._fast: dict[HandSide, FastHand] = {}
         self._last_mesh_ns: dict[HandSide, int] = {}
+        self._indices_json: dict[HandSide, str] = {}
 
     def transforms(self, frame: HandFrame) -> dict[str, Any]:
         """``foxglove.FrameTransforms`` of the wrist (in ``world``), every joint and each fingertip."""
@@ -78,25 +82,57 @@ class HandScene:
         return {"transforms": transforms}
 
     def mesh_due(self, frame: HandFrame) -> bool:
-        """True when this frame of its hand should carry the mesh (and marks it sent)."""
+        """True when this frame of its hand should carry the mesh (and marks it sent).
+
+        Mesh times keep to a grid of ``mesh_period_ns`` from the first one, so frame jitter
+        does not lower the mesh rate; after a gap of two periods the grid restarts.
+        """
         last = self._last_mesh_ns.get(frame.hand)
-        if not self.mesh_period_ns or (last is not None and frame.frame_time_ns - last < self.mesh_period_ns):
+        t = frame.frame_time_ns
+        if not self.mesh_period_ns or (last is not None and t - last < self.mesh_period_ns):
             return False
-        self._last_mesh_ns[frame.hand] = frame.frame_time_ns
+        self._last_mesh_ns[frame.hand] = t if last is None or t - last >= 2 * self.mesh_period_ns else last + self.mesh_period_ns
         return True
+
+    def _vertices(self, frame: HandFrame) -> np.ndarray:
+        if frame.vertices is not None:
+            return frame.vertices
+        skel = self.models.skeleton(frame)
+        fast = self._fast.get(frame.hand)
+        if fast is None:
+            fast = self._fast[frame.hand] = FastHand(self.models.model(frame.hand), skel.betas)
+        return fast.forward(frame.pose, transl=np.asarray(frame.world_p_wrist) - skel.rest_joints[0])[0]
+
+    def scene_json(self, frame: HandFrame, with_mesh: bool) -> bytes:
+        """``scene(frame, with_mesh)`` as compact JSON bytes, the mesh spliced in as text.
+
+        The same message; the mesh's 778 points are formatted in one pass and its (constant)
+        indices encoded once per hand, which makes a mesh message several times cheaper than
+        encoding the dict (the live path sends one every 100 ms).
+        """
+        message = self.scene(frame, False)
+        if with_mesh:
+            model = self.models.model(frame.hand)
+            entity = mesh_entity(frame.frame_time_ns, WORLD_FRAME, f"{frame.hand.value}_mesh", np.zeros((0, 3)), np.zeros((0, 3)))
+            message["entities"].append(entity)
+        text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+        if not with_mesh:
+            return text.encode()
+        indices = self._indices_json.get(frame.hand)
+        if indices is None:
+            indices = self._indices_json[frame.hand] = json.dumps(np.asarray(model.faces, dtype=np.int64).reshape(-1).tolist(), separators=(",", ":"))
+        vertices = np.round(np.asarray(self._vertices(frame), dtype=float), 5)
+        if not np.isfinite(vertices).all():
+            raise ValueError(f"hand frame seq {frame.seq}: mesh vertices are not finite")
+        points = (_POINT_FORMAT * len(vertices))[:-1] % tuple(vertices.reshape(-1).tolist())
+        head, sep, tail = text.rpartition('"points":[],')
+        tail = tail.replace('"indices":[]', '"indices":' + indices, 1)
+        return (head + '"points":[' + points + "]," + tail).encode()
 
     def scene(self, frame: HandFrame, with_mesh: bool) -> dict[str, Any]:
         """``foxglove.SceneUpdate``: the bones, and the posed mesh when ``with_mesh``."""
         hand, t = frame.hand, frame.frame_time_ns
         entities = [bones_entity(t, WORLD_FRAME, f"{hand.value}_bones", np.asarray(frame.keypoints, dtype=float)[BONES])]
         if with_mesh:
-            skel = self.models.skeleton(frame)
-            model = self.models.model(hand)
-            vertices = frame.vertices
-            if vertices is None:
-                fast = self._fast.get(hand)
-                if fast is None:
-                    fast = self._fast[hand] = FastHand(model, skel.betas)
-                vertices = fast.forward(frame.pose, transl=np.asarray(frame.world_p_wrist) - skel.rest_joints[0])[0]
-            entities.append(mesh_entity(t, WORLD_FRAME, f"{hand.value}_mesh", vertices, model.faces))
+            entities.append(mesh_entity(t, WORLD_FRAME, f"{hand.value}_mesh", self._vertices(frame), self.models.model(hand).faces))
         return {"deletions": [], "entities": entities}

@@ -196,9 +196,13 @@ def test_fsglove_stream_serves_foxglove(tmp_path, sim_right):
                 client = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout_s=2)
             except OSError:
                 time.sleep(0.2)
-        client.wait_for_topics(["/hand/right/tf"], timeout_s=30)
-        client.subscribe(["/hand/right/tf"])
-        msgs = client.messages(50, timeout_s=30)
+        try:
+            client.wait_for_topics(["/hand/right/tf"], timeout_s=30)
+            client.subscribe(["/hand/right/tf"])
+            msgs = client.messages(50, timeout_s=30)
+        except Exception as exc:
+            proc.terminate()
+            raise AssertionError(f"{exc}; fsglove stream said: {proc.communicate(timeout=20)}") from exc
     finally:
         if client is not None:
             client.close()
