@@ -128,6 +128,9 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     except ImportError:
         raise CliError("reading recordings needs the fsglove-exporters plugin (pip install fsglove-exporters)") from None
+    if getattr(exporter_cls, "live", False):
+        raise CliError(f"--to {args.to}: a live sender, not a file format; use 'fsglove stream --{args.to}'"
+                       if args.to == "vmc" else f"--to {args.to}: a live sender, not a file format; use 'fsglove stream'")  # fmt: skip
     options = _options(args.option)
     try:
         recording = Recording(args.recording, strict=args.strict)

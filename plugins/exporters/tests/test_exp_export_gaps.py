@@ -155,3 +155,9 @@ def test_json_frames_say_which_joints_are_stale(tmp_path, sim_right):
         # MiddleFinger2 (13) carries joint 5; MiddleFinger3, 4 and Aux_MiddleFinger (14, 15, 28) joint 6.
         assert bones == (set() if i < 5 else {13, 14, 15, 28})
         assert obj["bone_valid"] == [bool(v) for v in bone_validity(np.array(obj["joint_valid"]))]
+
+
+def test_live_senders_are_not_file_formats(tracked_take, tmp_path, capsys):
+    path = tracked_take[0]
+    assert main(["export", str(path), "--to", "vmc", "-o", str(tmp_path / "x")]) == 2
+    assert "a live sender, not a file format; use 'fsglove stream --vmc'" in capsys.readouterr().err
