@@ -55,6 +55,8 @@ def test_demo_writes_profiles_and_exports_that_read_back(demo):
         header, first = json.loads(lines[0]), json.loads(lines[1])
         assert header["format"] == "fsglove-openvr-skeleton" and first["hand"] == hand and len(first["bones"]) == 31
         assert len(lines) > 100
+        times = [json.loads(line)["time_ns"] for line in lines[1:]]
+        assert all(b > a for a, b in zip(times, times[1:])), "exported frame times must increase strictly"
         from mcap.reader import make_reader
 
         with open(out / f"demo_{hand}.mcap", "rb") as f:
