@@ -33,26 +33,27 @@ def _store_bytes(snapshot: tracemalloc.Snapshot) -> int:
     return sum(stat.size for stat in snapshot.filter_traces(keep).statistics("filename"))
 
 
-def test_retained_store_is_flat_over_ten_simulated_minutes():
+def test_retained_store_is_flat_over_three_simulated_minutes():
+    """Three minutes here (tracemalloc is slow); bench_sim_memory.py runs the real command for ten."""
     truth = _truth(10.0)
-    ten_minutes = 600 * RATE_HZ
+    total_ticks = 180 * RATE_HZ
     tracemalloc.start()
     try:
         for i in range(30 * RATE_HZ):  # warm-up: the window fills
             truth.append(_record(i))
         warm = _store_bytes(tracemalloc.take_snapshot())
-        for i in range(30 * RATE_HZ, ten_minutes):
+        for i in range(30 * RATE_HZ, total_ticks):
             truth.append(_record(i))
         end = _store_bytes(tracemalloc.take_snapshot())
     finally:
         tracemalloc.stop()
     assert warm > 2**20  # the window itself (1000 ticks of arrays) is counted
     assert (end - warm) / 2**20 <= 5.0
-    assert truth.dropped + len(truth) == ten_minutes
+    assert truth.dropped + len(truth) == total_ticks
     kept = truth.frames()
-    assert kept[-1].frame_index == ten_minutes - 1
+    assert kept[-1].frame_index == total_ticks - 1
     assert (kept[-1].host_time_ns - kept[0].host_time_ns) / 1e9 <= 10.0 + 256 / RATE_HZ  # the window, plus one trim batch
-    assert truth.lookup((ten_minutes - 5) * PERIOD_NS, PERIOD_NS // 2).frame_index == ten_minutes - 5
+    assert truth.lookup((total_ticks - 5) * PERIOD_NS, PERIOD_NS // 2).frame_index == total_ticks - 5
 
 
 def test_default_store_keeps_everything():
