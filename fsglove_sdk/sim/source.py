@@ -29,6 +29,10 @@ _SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str, "scri
 SCRIPTS = ("free", "calibration")
 
 
+END_GRACE_S = 10.0
+"""How long after its scheduled end a finite simulated run is ended regardless."""
+
+
 class SimulatedGloveSource(Source):
     """Frames of a ``SimulatedGlove`` as the ``SerialGloveSource`` decodes and synchronizes them.
 
@@ -126,8 +130,16 @@ class SimulatedGloveSource(Source):
         return self.glove.ground_truth
 
     def _close_when_done(self) -> None:
+        # A finite run also ends by its schedule: a device process that stopped reporting must
+        # not leave frames() waiting forever.
+        total = self.glove.total_frames
+        end_by = None if total is None else time.monotonic() + total / self.glove.rate_hz + END_GRACE_S
         while not self._closed.is_set():
-            if self.glove.wait(0.1):
+            overdue = end_by is not None and time.monotonic() > end_by
+            if overdue and not self.glove.finished:
+                self.glove.error = self.glove.error or TimeoutError(
+                    f"simulated glove: the device process had not finished {END_GRACE_S:g} s after the run's end")
+            if self.glove.wait(0.1) or overdue:
                 # Let the last frame reach its synchronizer deadline before ending the stream.
                 cfg = self.serial.config
                 self._closed.wait(3 / cfg.rate_hz + (cfg.sync.slop_ms + cfg.sync.latency_ms) / 1000.0 + 0.1)
