@@ -99,6 +99,7 @@ Entry = tuple
 ``payload`` is the ``ImuSample`` given to ``push`` or the raw IMUSOL item given to ``push_item``."""
 
 _STALE = int(ImuStatus.STALE)
+_FULL_MASK = (1 << NUM_IMUS) - 1
 _MISSING = int(ImuStatus.MISSING)
 
 
@@ -233,7 +234,6 @@ class ImuSynchronizer:
         """Recent stalls, oldest first."""
 
         self._half = period // 2
-        self._wait = self.slop_ns + self.latency_ns
         self._horizon = self.stale_limit_ns + period + self.slop_ns + self.max_latency_ns
         self._delivery = 0
         self._delivery_leak = max(1, period // 256)
@@ -255,6 +255,8 @@ class ImuSynchronizer:
         self._offset: list[int | None] = [None] * NUM_IMUS
         self._offset_leak = max(1, period // 100)
         self._expected_set = frozenset(expected)
+        # Every IMU expected: frames where all are fresh (nearly all of them) take a short path.
+        self._all16 = len(expected) == NUM_IMUS
 
     def counters(self) -> dict[str, int]:
         """All counters by name."""
@@ -273,7 +275,7 @@ class ImuSynchronizer:
     @property
     def wait_ns(self) -> int:
         """What an incomplete frame currently waits past its time: slop plus the (adaptive) latency, ns."""
-        return self._wait
+        return self.slop_ns + min(max(self.latency_ns, self._delivery), self.max_latency_ns)
 
     def clock_offsets_ns(self) -> list[int | None]:
         """Per IMU, the estimated ``host - device`` clock offset, ns (``None`` until seen)."""
@@ -308,6 +310,7 @@ class ImuSynchronizer:
         return out
 
     def _push(self, k: int, dev: int, entry: Entry, out: list[PackedFrame]) -> None:
+        # The per-sample step of the glove server, written for few attribute lookups and calls.
         self.samples_in += 1
         if k not in self._expected_set:
             self.rejected += 1
@@ -317,14 +320,24 @@ class ImuSynchronizer:
             self.duplicates += 1
             return
         host = entry[0]
-        key = dev + self._track_offset(k, host - dev)
+        # Clock offset: a running minimum of host - device follows the transport-latency floor;
+        # the upward leak (1 % of a period per sample) lets it follow clock drift.
+        off = host - dev
+        est = self._offset[k]
+        if est is None or off < est or off - est > _OFFSET_RESET_NS:
+            est = off
+        else:
+            est += self._offset_leak
+            if est > off:
+                est = off
+        self._offset[k] = est
+        key = dev + est
         # Delivery delay: receipt after the key (the latency floor). A decaying maximum of it
-        # sets how long incomplete frames wait.
+        # sets how long incomplete frames wait (wait_ns).
         delivery = self._delivery - self._delivery_leak
-        if host - key > delivery:
-            delivery = host - key
+        if off - est > delivery:
+            delivery = off - est
         self._delivery = delivery
-        self._wait = self.slop_ns + min(max(self.latency_ns, delivery), self.max_latency_ns)
         if self._anchored and key - self._next_time > self._horizon:
             # Nothing for longer than the stale limit and no flush() since: catch up, then re-anchor.
             self._emit_due(key, out)
@@ -348,9 +361,10 @@ class ImuSynchronizer:
             self._count_late(k)
             return
         recent.append(dev)
-        last = self._last_seen[k]
+        seen = self._last_seen
+        last = seen[k]
         if last is None or key > last:
-            self._last_seen[k] = key
+            seen[k] = key
         if key > self._last_any:
             self._last_any = key
         slop = self.slop_ns
@@ -362,21 +376,24 @@ class ImuSynchronizer:
             return
 
         idx = self._next_idx + i
-        frame = self._pending.get(idx)
+        pending = self._pending
+        frame = pending.get(idx)
         if frame is None:
-            frame = self._pending[idx] = _Pending(self._needed_mask(self._next_time + i * period))
+            frame = pending[idx] = _Pending(self._needed_mask(self._next_time + i * period))
         bit = 1 << k
-        if frame.have & bit:
+        have = frame.have
+        if have & bit:
             adist = dd if dd >= 0 else -dd
             old = frame.dist[k]
             self.superseded += 1
             if adist >= (old if old >= 0 else -old):
                 return
         else:
-            frame.have |= bit
+            have = frame.have = have | bit
         frame.slots[k] = entry
         frame.dist[k] = dd
-        if frame.have & frame.needed == frame.needed:
+        needed = frame.needed
+        if have & needed == needed:
             self._emit_ready(idx, out)
 
     def next_deadline_ns(self) -> int | None:
@@ -385,7 +402,7 @@ class ImuSynchronizer:
         A caller that sleeps until this instant instead of a fixed period emits a frame that
         lacks an IMU as soon as the policy allows, not up to one period later.
         """
-        return self._next_time + self._wait if self._anchored else None
+        return self._next_time + self.wait_ns if self._anchored else None
 
     def _count_late(self, k: int) -> None:
         self.late_dropped += 1
@@ -405,7 +422,8 @@ class ImuSynchronizer:
 
     def _emit_due(self, now: int, out: list[PackedFrame]) -> None:
         limit = self.stale_limit_ns + self.period_ns
-        while self._anchored and self._next_time + self._wait < now:
+        wait = self.wait_ns
+        while self._anchored and self._next_time + wait < now:
             if self._next_idx not in self._pending and self._next_time - self._last_any > limit:
                 # Every IMU is gone: pause the grid instead of producing empty frames.
                 self._anchored = False
@@ -432,6 +450,8 @@ class ImuSynchronizer:
         startup = t - self._start_ns <= self.stale_limit_ns
         limit = self.stale_limit_ns
         seen = self._last_seen
+        if self._all16 and (startup or (None not in seen and t - min(seen) <= limit)):
+            return _FULL_MASK
         for k in self.imus:
             last = seen[k]
             if startup or (last is not None and t - last <= limit):
@@ -452,12 +472,17 @@ class ImuSynchronizer:
             # Samples that missed every slot still say where the grid should be.
             self._follow_phase()
             return None
-        entries: list[Entry | None] = [None] * NUM_IMUS
-        status = bytearray(NUM_IMUS)
-        age = [-1] * NUM_IMUS
         have = pending.have
         slots = pending.slots
         held = self._held
+        if have == _FULL_MASK:
+            held[:] = slots
+            frame = PackedFrame(t, seq, self._frame_offset(), self.hand, self.glove_id, slots,
+                                bytes([e[4] for e in slots]), have, [0] * NUM_IMUS)  # fmt: skip
+            return self._closed(frame)
+        entries: list[Entry | None] = [None] * NUM_IMUS
+        status = bytearray(NUM_IMUS)
+        age = [-1] * NUM_IMUS
         loose = self._loose
         stale_limit = self.stale_limit_ns
         stale = 0
@@ -486,8 +511,12 @@ class ImuSynchronizer:
             status[k] = _MISSING if a > stale_limit else _STALE
         self.stale_imu_slots += stale
         frame = PackedFrame(t, seq, self._frame_offset(), self.hand, self.glove_id, entries, bytes(status), have, age)
+        return self._closed(frame)
+
+    def _closed(self, frame: PackedFrame) -> PackedFrame:
+        """Count ``frame`` and move the grid on past it."""
         self.frames_emitted += 1
-        self._next_time = t + self.period_ns
+        self._next_time = frame.frame_time_ns + self.period_ns
         self._follow_phase()
         return frame
 
@@ -509,20 +538,6 @@ class ImuSynchronizer:
             self.gaps[-1] = SyncGap(last.start_ns, t, last.frames + 1, last.first_seq)
         else:
             self.gaps.append(SyncGap(t, t, 1, seq))
-
-    def _track_offset(self, k: int, off: int) -> int:
-        """Update and return IMU ``k``'s ``host - device`` offset estimate from one sample's ``off``."""
-        # A running minimum of host - device follows the transport-latency floor;
-        # the upward leak (1 % of a period per sample) lets it follow clock drift.
-        est = self._offset[k]
-        if est is None or off < est or off - est > _OFFSET_RESET_NS:
-            est = off
-        else:
-            est += self._offset_leak
-            if est > off:
-                est = off
-        self._offset[k] = est
-        return est
 
     def _frame_offset(self) -> int:
         for k in self.imus:
