@@ -3,25 +3,28 @@
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from fsglove_sdk.datamodel import GloveFrame, ImuHealth, ImuSample
+from fsglove_sdk.datamodel import GloveFrame, ImuHealth
 from fsglove_sdk.driver.config import GloveConfig, bundled_config, load_config
 from fsglove_sdk.driver.serial_reader import SerialGloveReader
 from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
-from fsglove_sdk.sync import ImuSynchronizer
+from fsglove_sdk.sync import ImuSynchronizer, PackedFrame
 
 
 class SerialGloveSource(Source):
     """Glove frames from the HI229s on the serial ports of a glove config.
 
-    The port threads push samples into one ``ImuSynchronizer`` (under a lock); a
-    ticker thread calls ``flush`` once a period so frames keep coming when IMUs
-    stall. Frames wait in a bounded queue; when the consumer falls behind the
-    oldest frames are dropped and counted in ``frames_dropped``.
+    The reader thread pushes each sample's raw IMUSOL item into one
+    ``ImuSynchronizer`` and, after every wake-up, flushes it; it sleeps no later
+    than the synchronizer's next deadline, so frames keep coming when IMUs stall.
+    One thread does all of it. Frames wait in a bounded queue as ``PackedFrame``s;
+    when the consumer falls behind the oldest frames are dropped and counted in
+    ``frames_dropped``. ``frames()`` turns them into ``GloveFrame``s; the glove
+    server takes ``packed_frames()`` instead and never builds per-sample objects.
+    A source is read through one of the two.
 
     Args:
         config: A ``GloveConfig``, or a path to a glove TOML file.
@@ -44,11 +47,10 @@ class SerialGloveSource(Source):
             latency_ns=cfg.sync.latency_ns,
             imus=[p.imu for p in cfg.ports],
         )
-        self.reader = SerialGloveReader(cfg, self._on_sample)
-        self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_size)
-        self._sync_lock = threading.Lock()
+        self.reader = SerialGloveReader(cfg, on_item=self._on_item, on_wake=self._on_wake)
+        self._queue: FrameQueue[PackedFrame] = FrameQueue(queue_size)
         self._closed = threading.Event()
-        self._ticker: threading.Thread | None = None
+        self._started = False
         if start:
             self.start()
 
@@ -64,14 +66,17 @@ class SerialGloveSource(Source):
 
     def start(self) -> None:
         """Open the ports and start the threads."""
-        if self._ticker is not None or self._closed.is_set():
+        if self._started or self._closed.is_set():
             return
+        self._started = True
         self.reader.start()
-        self._ticker = threading.Thread(target=self._tick, name="fsglove-serial-sync", daemon=True)
-        self._ticker.start()
 
     def frames(self) -> Iterator[GloveFrame]:
         """Synchronized frames as they are completed; ends when the source is closed."""
+        return (f.to_glove_frame() for f in self._queue)
+
+    def packed_frames(self) -> Iterator[PackedFrame]:
+        """The same frames as the synchronizer closed them (see ``PackedFrame``)."""
         return iter(self._queue)
 
     def health(self) -> list[ImuHealth]:
@@ -84,8 +89,6 @@ class SerialGloveSource(Source):
             return
         self._closed.set()
         self.reader.stop()
-        if self._ticker is not None:
-            self._ticker.join()
         self._queue.close()
 
     @property
@@ -93,24 +96,13 @@ class SerialGloveSource(Source):
         """Frames lost because the consumer fell ``queue_size`` frames behind."""
         return self._queue.dropped
 
-    def _on_sample(self, sample: ImuSample) -> None:
-        with self._sync_lock:
-            frames = self.sync.push(sample)
-            if frames:
-                self._queue.put_many(frames)
+    def _on_item(self, imu: int, device_ns: int, host_ns: int, seq: int, item: bytes) -> None:
+        frames = self.sync.push_item(imu, device_ns, host_ns, seq, item)
+        if frames:
+            self._queue.put_many(frames)
 
-    def _tick(self) -> None:
-        # Sleep until the synchronizer's next deadline, not a fixed period: a frame held for a
-        # lost sample then leaves at its deadline instead of up to a period after it.
-        period_s = 1.0 / self.config.rate_hz
-        wait_s = period_s
-        while not self._closed.wait(wait_s):
-            with self._sync_lock:
-                now = time.monotonic_ns()
-                frames = self.sync.flush(now)
-                if frames:
-                    self._queue.put_many(frames)
-                deadline = self.sync.next_deadline_ns()
-            # flush() emits strictly after the deadline, hence the extra microsecond.
-            wait_s = period_s if deadline is None else min(period_s, max(0.0, (deadline - now) / 1e9 + 1e-6))
-
+    def _on_wake(self, now_ns: int) -> int | None:
+        frames = self.sync.flush_packed(now_ns)
+        if frames:
+            self._queue.put_many(frames)
+        return self.sync.next_deadline_ns()
