@@ -107,9 +107,9 @@ class GloveClient:
         t4 = time.monotonic_ns()
         return ClockExchange(t1, r.server_receive_ns, r.server_transmit_ns, t4)
 
-    def stream(self, max_batch: int = 0) -> "grpc.Call | Iterator[pb.FrameBatch]":
-        """The frame stream call (iterate it for batches; ``cancel()`` ends it)."""
-        return self.stub.StreamFrames(pb.StreamRequest(max_batch=max_batch), metadata=self.metadata)
+    def stream(self, max_batch: int = 0, packed: bool = False) -> "grpc.Call | Iterator[pb.FrameBatch]":
+        """The frame stream call (iterate it for batches; ``cancel()`` ends it); ``packed`` asks for ``PackedImus``."""
+        return self.stub.StreamFrames(pb.StreamRequest(max_batch=max_batch, packed=packed), metadata=self.metadata)
 
     def subscribe(self, credit: "Iterator[pb.StreamCredit]") -> "grpc.Call | Iterator[pb.FrameBatch]":
         """The flow-controlled frame stream: the server sends only the frames ``credit`` grants."""

@@ -10,6 +10,9 @@ IMU-device → local offset; device times are left as the IMU stamped them.
 
 Sequence jumps, reconnects and server restarts are recorded as ``StreamGap``s.
 
+Frames are asked for in the packed form (``PackedImus``); a server that predates
+it sends ``ImuState``s, and either form is decoded.
+
 Flow control: the stream is a ``Subscribe`` call under credit. The client grants
 ``window`` frames, and one more for each frame its consumer takes, so at most
 ``window`` frames are ever in flight or queued here: a consumer slower than the
@@ -67,14 +70,27 @@ class TransportError(RuntimeError):
 
 
 class _Credit:
-    """The request stream of one ``Subscribe`` call: the first grant, then the consumer's."""
+    """The request stream of one ``Subscribe`` call: the first grant, then the consumer's.
 
-    def __init__(self, window: int, max_batch: int = 0) -> None:
+    Credit goes back in steps of half the window, not frame by frame: half the messages
+    (each one wakes threads on both ends), and the server still never has more than
+    ``window`` frames out.
+    """
+
+    def __init__(self, window: int, max_batch: int = 0, packed: bool = True) -> None:
         self._grants: queue.SimpleQueue[int | None] = queue.SimpleQueue()
-        self._first = pb.StreamCredit(frames=window, max_batch=max_batch)
+        self._first = pb.StreamCredit(frames=window, max_batch=max_batch, packed=packed)
         self._closed = False
+        self._step = max(1, window // 2)
+        self._owed = 0
+        self._lock = threading.Lock()
 
     def grant(self, frames: int) -> None:
+        with self._lock:
+            self._owed += frames
+            if self._owed < self._step:
+                return
+            frames, self._owed = self._owed, 0
         self._grants.put(frames)
 
     def close(self) -> None:
@@ -403,7 +419,7 @@ class GrpcGloveSource(Source):
             else:
                 self._credit = credit
                 return _Prepended(first, call)
-        return client.stream()
+        return client.stream(packed=True)
 
     def _run_control(self) -> None:
         next_health = 0.0

@@ -1,7 +1,10 @@
 """The glove gRPC server: any ``Source`` → ``fsglove.v1.GloveService``.
 
-One pump thread reads the source, serializes each frame once and offers it to
-every subscriber. Each streaming client has its own bounded queue: when a
+One pump thread reads the source, serializes each frame once per wire form
+(``imus`` for clients that did not ask for more, ``packed`` for those that did,
+each built only while some client wants it) and offers it to every subscriber.
+A source with ``packed_frames()`` (the serial glove) is read in that form, so the
+server path builds no per-sample objects. Each streaming client has its own bounded queue: when a
 client reads too slowly its oldest frames are dropped and counted, and the
 count travels to that client in every batch; the pump and the other clients
 never wait for it.
@@ -34,8 +37,9 @@ import grpc
 
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuHealth
 from fsglove_sdk.plugin_api import Source
+from fsglove_sdk.sync import PackedFrame
 from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2 as pb
-from fsglove_sdk.transport.convert import HAND_TO_PB, encode_batch, frame_to_message, health_to_message
+from fsglove_sdk.transport.convert import HAND_TO_PB, encode_batch, frame_bytes, health_to_message, packed_frame_bytes
 
 log = logging.getLogger(__name__)
 
@@ -162,14 +166,15 @@ class _Subscription:
     ones are dropped, so a slow client's frames stay fresh.
     """
 
-    __slots__ = ("_queue", "_cond", "dropped", "closed", "credit")
+    __slots__ = ("_queue", "_cond", "dropped", "closed", "credit", "packed")
 
-    def __init__(self, maxlen: int, credit: float = math.inf) -> None:
+    def __init__(self, maxlen: int, credit: float = math.inf, packed: bool = False) -> None:
         self._queue: deque[bytes] = deque(maxlen=maxlen)
         self._cond = threading.Condition()
         self.dropped = 0
         self.closed = False
         self.credit = credit
+        self.packed = packed
 
     def grant(self, frames: int) -> None:
         with self._cond:
@@ -365,8 +370,9 @@ class GloveServer:
         state = self._state
         offset: int | None = None
         period_ns = 1e9 / self.info.rate_hz if self.info.rate_hz else 0.0
+        packed = getattr(source, "packed_frames", None)
         try:
-            for frame in source.frames():
+            for frame in packed() if packed is not None else source.frames():
                 if self._stopping.is_set():
                     return
                 if offset is None:
@@ -398,19 +404,26 @@ class GloveServer:
                 self._swap.wait()
             return not self._stopping.is_set() and self.source is not ended
 
-    def _publish(self, frame: GloveFrame) -> None:
-        data = frame_to_message(frame).SerializeToString()
+    def _publish(self, frame: GloveFrame | PackedFrame) -> None:
         self._state.frames_published += 1
+        packed = classic = None
         with self._lock:
             subs = self._state.subscribers
-            for sub in subs:
-                sub.put(data)
+        for sub in subs:
+            if sub.packed:
+                if packed is None:
+                    packed = packed_frame_bytes(frame)
+                sub.put(packed)
+            else:
+                if classic is None:
+                    classic = frame_bytes(frame)
+                sub.put(classic)
 
-    def _subscribe(self, maxlen: int, credit: float = math.inf) -> _Subscription | None:
+    def _subscribe(self, maxlen: int, credit: float = math.inf, packed: bool = False) -> _Subscription | None:
         with self._lock:
             if len(self._state.subscribers) >= self._max_clients or self._stopping.is_set():
                 return None
-            sub = _Subscription(maxlen, credit)
+            sub = _Subscription(maxlen, credit, packed)
             self._state.subscribers = [*self._state.subscribers, sub]
             return sub
 
@@ -427,17 +440,17 @@ class GloveServer:
     # RPC handlers -----------------------------------------------------------
 
     def stream_frames(self, request: pb.StreamRequest, context: grpc.ServicerContext):
-        sub = self._subscribe(self._queue_frames)
+        sub = self._subscribe(self._queue_frames, packed=request.packed)
         yield from self._serve(sub, request.max_batch, context)
 
     def subscribe_rpc(self, request_iterator, context: grpc.ServicerContext):
         """``Subscribe``: frames under the client's credit; a thread reads the credit stream."""
-        sub = self._subscribe(SUBSCRIBE_QUEUE_FRAMES, credit=0)
-        if sub is None:
-            yield from self._serve(sub, 0, context)
-            return
         first = next(request_iterator, None)
         if first is None:
+            return
+        sub = self._subscribe(SUBSCRIBE_QUEUE_FRAMES, credit=0, packed=first.packed)
+        if sub is None:
+            yield from self._serve(sub, 0, context)
             return
         sub.grant(first.frames)
 

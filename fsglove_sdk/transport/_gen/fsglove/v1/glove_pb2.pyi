@@ -75,31 +75,63 @@ class ImuState(_message.Message):
     mag: Vector3
     def __init__(self, imu: _Optional[int] = ..., status: _Optional[int] = ..., fresh: _Optional[bool] = ..., age_ns: _Optional[int] = ..., device_time_ns: _Optional[int] = ..., host_time_ns: _Optional[int] = ..., seq: _Optional[int] = ..., quat: _Optional[_Union[Quaternion, _Mapping]] = ..., acc: _Optional[_Union[Vector3, _Mapping]] = ..., gyro: _Optional[_Union[Vector3, _Mapping]] = ..., mag: _Optional[_Union[Vector3, _Mapping]] = ...) -> None: ...
 
+class PackedImus(_message.Message):
+    __slots__ = ("imu", "status", "fresh", "age_ns", "device_time_ns", "host_time_ns", "seq", "quat", "acc", "gyro", "mag")
+    IMU_FIELD_NUMBER: _ClassVar[int]
+    STATUS_FIELD_NUMBER: _ClassVar[int]
+    FRESH_FIELD_NUMBER: _ClassVar[int]
+    AGE_NS_FIELD_NUMBER: _ClassVar[int]
+    DEVICE_TIME_NS_FIELD_NUMBER: _ClassVar[int]
+    HOST_TIME_NS_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    QUAT_FIELD_NUMBER: _ClassVar[int]
+    ACC_FIELD_NUMBER: _ClassVar[int]
+    GYRO_FIELD_NUMBER: _ClassVar[int]
+    MAG_FIELD_NUMBER: _ClassVar[int]
+    imu: _containers.RepeatedScalarFieldContainer[int]
+    status: _containers.RepeatedScalarFieldContainer[int]
+    fresh: _containers.RepeatedScalarFieldContainer[bool]
+    age_ns: _containers.RepeatedScalarFieldContainer[int]
+    device_time_ns: _containers.RepeatedScalarFieldContainer[int]
+    host_time_ns: _containers.RepeatedScalarFieldContainer[int]
+    seq: _containers.RepeatedScalarFieldContainer[int]
+    quat: _containers.RepeatedScalarFieldContainer[float]
+    acc: _containers.RepeatedScalarFieldContainer[float]
+    gyro: _containers.RepeatedScalarFieldContainer[float]
+    mag: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, imu: _Optional[_Iterable[int]] = ..., status: _Optional[_Iterable[int]] = ..., fresh: _Optional[_Iterable[bool]] = ..., age_ns: _Optional[_Iterable[int]] = ..., device_time_ns: _Optional[_Iterable[int]] = ..., host_time_ns: _Optional[_Iterable[int]] = ..., seq: _Optional[_Iterable[int]] = ..., quat: _Optional[_Iterable[float]] = ..., acc: _Optional[_Iterable[float]] = ..., gyro: _Optional[_Iterable[float]] = ..., mag: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class GloveFrame(_message.Message):
-    __slots__ = ("seq", "frame_time_ns", "clock_offset_ns", "imus")
+    __slots__ = ("seq", "frame_time_ns", "clock_offset_ns", "imus", "packed")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     FRAME_TIME_NS_FIELD_NUMBER: _ClassVar[int]
     CLOCK_OFFSET_NS_FIELD_NUMBER: _ClassVar[int]
     IMUS_FIELD_NUMBER: _ClassVar[int]
+    PACKED_FIELD_NUMBER: _ClassVar[int]
     seq: int
     frame_time_ns: int
     clock_offset_ns: int
     imus: _containers.RepeatedCompositeFieldContainer[ImuState]
-    def __init__(self, seq: _Optional[int] = ..., frame_time_ns: _Optional[int] = ..., clock_offset_ns: _Optional[int] = ..., imus: _Optional[_Iterable[_Union[ImuState, _Mapping]]] = ...) -> None: ...
+    packed: PackedImus
+    def __init__(self, seq: _Optional[int] = ..., frame_time_ns: _Optional[int] = ..., clock_offset_ns: _Optional[int] = ..., imus: _Optional[_Iterable[_Union[ImuState, _Mapping]]] = ..., packed: _Optional[_Union[PackedImus, _Mapping]] = ...) -> None: ...
 
 class StreamRequest(_message.Message):
-    __slots__ = ("max_batch",)
+    __slots__ = ("max_batch", "packed")
     MAX_BATCH_FIELD_NUMBER: _ClassVar[int]
+    PACKED_FIELD_NUMBER: _ClassVar[int]
     max_batch: int
-    def __init__(self, max_batch: _Optional[int] = ...) -> None: ...
+    packed: bool
+    def __init__(self, max_batch: _Optional[int] = ..., packed: _Optional[bool] = ...) -> None: ...
 
 class StreamCredit(_message.Message):
-    __slots__ = ("frames", "max_batch")
+    __slots__ = ("frames", "max_batch", "packed")
     FRAMES_FIELD_NUMBER: _ClassVar[int]
     MAX_BATCH_FIELD_NUMBER: _ClassVar[int]
+    PACKED_FIELD_NUMBER: _ClassVar[int]
     frames: int
     max_batch: int
-    def __init__(self, frames: _Optional[int] = ..., max_batch: _Optional[int] = ...) -> None: ...
+    packed: bool
+    def __init__(self, frames: _Optional[int] = ..., max_batch: _Optional[int] = ..., packed: _Optional[bool] = ...) -> None: ...
 
 class FrameBatch(_message.Message):
     __slots__ = ("frames", "session_id", "dropped_frames", "send_time_ns", "glove_id", "hand")
