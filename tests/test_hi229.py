@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from fsglove_sdk.protocol.hi229 import (
+    IMUSOL_TIME_QUAT,
     IMUSOL_FRAME_SIZE,
     MAX_GWSOL_NODES,
     MAX_PAYLOAD,
@@ -470,3 +471,38 @@ def test_codec_imports_neither_torch_nor_scipy():
     code = "import sys, fsglove_sdk.protocol.hi229; print(sorted(m for m in ('torch', 'scipy') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_feed_items_returns_the_raw_imusol_items_feed_decodes():
+    """Whole frames, split reads, gateway frames, short items and garbage: the same records, in order."""
+    rng = np.random.default_rng(7)
+    args = [imusol_args(rng, k, 10 * k) for k in range(6)]
+    short = Hi229Record(4, None, np.array([1.0, 0, 0, 0]), None, None, None, None, None)
+    stream = (
+        b"\x00\x5a" + encode_imusol(**args[0]) + encode_items(short) + b"junk" + encode_gwsol(9, args[1:4])
+        + encode_imusol(**args[4]) + encode_imusol(**args[5])
+    )  # fmt: skip
+    for step in (1, 7, 82, len(stream)):
+        a, b = Hi229Decoder(), Hi229Decoder()
+        records, items = [], []
+        for i in range(0, len(stream), step):
+            records += a.feed(stream[i : i + step])
+            items += b.feed_items(stream[i : i + step])
+        assert len(items) == len(records) == 7
+        for rec, item in zip(records, items):
+            if rec.timestamp_ms is None:
+                assert item == rec  # short items stay records
+                continue
+            assert isinstance(item, bytes) and len(item) == 76 and item[0] == 0x91
+            assert IMUSOL_TIME_QUAT.unpack_from(item) == (rec.timestamp_ms, *rec.quat.tolist())
+            (again,) = Hi229Decoder().feed(encode_frame(item))
+            assert again == rec
+        assert (b.frames, b.crc_errors, b.bytes_skipped, b.buffered) == (a.frames, a.crc_errors, a.bytes_skipped, a.buffered)
+
+
+def test_feed_items_fast_path_still_checks_the_crc():
+    frame = bytearray(encode_imusol(3, 5, [1.0, 0, 0, 0]))
+    frame[40] ^= 0xFF
+    decoder = Hi229Decoder()
+    assert decoder.feed_items(bytes(frame)) == []
+    assert decoder.crc_errors == 1 and decoder.frames == 0
