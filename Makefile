@@ -28,7 +28,9 @@ test-slow: $(STAMP)
 	test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
+# bench_serve_cost counts instructions with valgrind callgrind (the Debian package).
 bench: $(STAMP)
+	@test -x /usr/bin/valgrind || (apt-get update && apt-get install -y valgrind)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 # docs/cli.md is generated from the CLI's own parser; tests/test_cli_reference.py checks it.
