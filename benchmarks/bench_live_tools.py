@@ -13,7 +13,9 @@ records when each message arrives:
   sink's queue, its work, the SDK server and the socket);
 - ``*_cpu_ms_per_frame``: the sink's own CPU time per frame;
 - ``hand_stage_ms_per_frame``: the hand stage's CPU per frame in the same run (the baseline
-  the senders add to).
+  the senders add to);
+- ``ros2_export_frames_per_s``: offline ROS 2 export (TF and 16 IMU messages a frame), CPU
+  time, beside the fsglove MCAP exporter on the same frames (mesh off) as a baseline.
 
 The machine is shared: the load average is printed with the figures.
 
@@ -182,6 +184,29 @@ def run_vmc(frames, hand_stage_factory, seconds: float) -> dict[str, float]:
     }
 
 
+def run_ros2_export(frames, hand_frames) -> dict[str, float]:
+    """Offline ROS 2 export (TF, 16 IMU messages, per frame) against the fsglove MCAP exporter, same frames."""
+    import tempfile
+
+    from fsglove_exporters.mcap_writer import McapExporter
+    from fsglove_exporters.ros2 import Ros2Exporter
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for key, cls in (("ros2", Ros2Exporter), ("mcap", McapExporter)):
+            ex = cls(os.path.join(tmp, f"{key}.mcap"), {"mesh_rate_hz": 0} if key == "mcap" else {})
+            ex.write(frames[0])
+            ex.write(hand_frames[0])
+            c0 = time.process_time()
+            for glove, hand in zip(frames[1:], hand_frames[1:]):
+                ex.write(glove)
+                ex.write(hand)
+            ex.close()
+            out[f"{key}_export_frames_per_s"] = (len(frames) - 1) / (time.process_time() - c0)
+    out["ros2_over_mcap_speed"] = out["ros2_export_frames_per_s"] / out["mcap_export_frames_per_s"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="streaming time per sender, s")
@@ -203,10 +228,12 @@ def main() -> None:
     results = {"load_average_1min": os.getloadavg()[0]}
     results.update(run_foxglove(sim.frames, hand_stage, args.seconds))
     results.update(run_vmc(sim.frames, hand_stage, args.seconds))
+    tracker = HandTracker(sim.profile, model)
+    results.update(run_ros2_export(sim.frames, [tracker.process(f) for f in sim.frames]))
     targets = {
         "foxglove_rate_hz": (">=", 100.0 * 0.98), "foxglove_mesh_rate_hz": (">=", 10.0 * 0.98),
         "foxglove_added_latency_ms_p99": ("<=", 10.0), "vmc_rate_hz": (">=", 100.0 * 0.98),
-        "vmc_cpu_ms_per_frame": ("<=", 2.0),
+        "vmc_cpu_ms_per_frame": ("<=", 2.0), "ros2_export_frames_per_s": (">=", 1000.0),
     }  # fmt: skip
     print(f"{'figure':38s} {'value':>10s}  target")
     for key, value in results.items():

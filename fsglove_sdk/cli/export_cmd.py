@@ -202,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
                     for pose in pending_poses:
                         exporter.write(pose)
                     pending_poses.clear()
+                if args.to == "mcap" or getattr(exporter_cls, "raw", False):
                     exporter.write(value)
                 buffer = buffers.get(hand.value, buffers.get(None))
                 pose = None if buffer is None else buffer.at(value.frame_time_ns)
