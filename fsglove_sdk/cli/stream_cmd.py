@@ -7,7 +7,7 @@ group that declare ``live = True`` and take an address instead of a file:
 ``--foxglove [HOST:PORT]`` serves Foxglove's WebSocket protocol (plugin
 ``foxglove_ws``, default 127.0.0.1:8765), ``--vmc [HOST:PORT]`` sends the VMC
 protocol over OSC/UDP (plugin ``vmc``, default 127.0.0.1:39539). Frames older
-than 100 ms when taken are skipped (the newest frame matters live).
+than 100 ms when taken are skipped (the newest frame matters live; ``--max-age``).
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", default="none", help="retarget onto this robot too (leap_right, leap_left, a config .toml; default none)")
     p.add_argument("--option", action="append", default=[], metavar="SENDER.KEY=VALUE",
                    help="sender option, e.g. foxglove.mesh_rate_hz=5 (VALUE parsed as JSON when it can be)")  # fmt: skip
+    p.add_argument("--max-age", type=float, default=LIVE_MAX_AGE_S,
+                   help=f"skip frames older than this since serial arrival, s (default {LIVE_MAX_AGE_S:g}; 0 keeps every "
+                        "frame, e.g. for a replayed recording, whose frames keep their recorded times)")  # fmt: skip
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--mano-dir", help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl (default: open model)")
@@ -78,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("nothing to stream to: give --foxglove and/or --vmc")
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration must be > 0, got {args.duration}")
+    if not args.max_age >= 0:
+        raise CliError(f"--max-age must be >= 0, got {args.max_age}")
     if args.frames is not None and args.frames < 1:
         raise CliError(f"--frames must be >= 1, got {args.frames}")
     options = sender_options(args.option)
@@ -112,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         for sink in sinks:
             sink.close()
         raise
-    pipeline = Pipeline(stages, sinks, max_frames=args.frames, deadline_s=args.duration, max_age_s=LIVE_MAX_AGE_S)
+    pipeline = Pipeline(stages, sinks, max_frames=args.frames, deadline_s=args.duration, max_age_s=args.max_age or None)
     try:
         with source:
             report = pipeline.run(source.frames())
@@ -120,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         return 130
     print(f"fsglove stream: {report.frames_out} frames in {report.wall_s:.1f} s, latency p50 {report.latency_ms(50):.1f} ms "
           f"p99 {report.latency_ms(99):.1f} ms, {report.too_old} too old, dropped {report.sink_dropped}")  # fmt: skip
+    if report.too_old and not report.frames_out:
+        print(f"fsglove stream: every frame was older than {args.max_age:g} s when taken (a replayed recording keeps its "
+              "recorded times: pass --max-age 0)", file=sys.stderr)  # fmt: skip
     for name, error in report.sink_errors.items():
         print(f"fsglove stream: {name}: {error}", file=sys.stderr)
     if report.ended_by == "idle":

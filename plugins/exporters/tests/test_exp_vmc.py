@@ -170,3 +170,23 @@ def test_fsglove_stream_sends_vmc(tmp_path, sim_right, receiver):
     times = [t for t, _ in got]
     assert all(b > a for a, b in zip(times, times[1:]))
     assert set(got[0][1]) == set(unity_bone_names(HandSide.RIGHT))
+
+
+def test_fsglove_stream_replays_a_recording(tmp_path, sim_right, receiver):
+    """A replayed take keeps its recorded frame times: --max-age 0 streams it, the default says why it cannot."""
+    from fsglove_exporters.mcap_writer import McapExporter
+
+    take = tmp_path / "take.mcap"
+    with McapExporter(str(take), {"profiles": [sim_right.profile]}) as ex:
+        for f in sim_right.frames[:40]:
+            ex.write(f)
+    profile = save_profile(sim_right.profile, tmp_path / "right.json")
+    base = [sys.executable, "-m", "fsglove_sdk.cli.main", "stream", "--source", f"replay:{take},speed=4",
+            "--profile", str(profile), "--vmc", f"127.0.0.1:{receiver.port}"]  # fmt: skip
+    proc = subprocess.run(base, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "pass --max-age 0" in proc.stderr and not receiver.frames
+    proc = subprocess.run([*base, "--max-age", "0"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    got = receiver.wait(36)  # of 40: UDP may lose a datagram under load
+    recorded = np.array([f.frame_time_ns / 1e9 for f in sim_right.frames[:40]], dtype=np.float32)
+    assert all(np.float32(t) in recorded for t, _ in got)  # the recorded frame times, as OSC's 32-bit floats
