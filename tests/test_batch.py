@@ -234,6 +234,7 @@ def test_ray_cluster_runs_the_batch_and_a_broken_file_fails_alone(archive: Path,
     assert m["tasks"]["take1/left"]["qa"]["leap_left_held_frames"] == 0
 
 
+@pytest.mark.slow  # ~30-40 s: two cluster starts
 def test_killed_ray_driver_resumes_without_losing_or_redoing_done_work(six_takes: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     args = [str(six_takes), "--to", "bvh", "--robot", "leap_right,leap_left", "--engine", "ray", "--workers", "1"]
@@ -251,3 +252,24 @@ def test_cli_refuses_bad_options(tmp_path: Path) -> None:
     assert run.returncode == 2 and "nosuchformat" in run.stderr
     run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "nothing to make" in run.stderr
+
+
+def test_an_existing_cluster_by_address(archive: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    script = ("import ray, sys, time; ctx = ray.init(num_cpus=2, include_dashboard=False); "
+              "print(ctx.address_info['gcs_address'], flush=True); time.sleep(120)")  # fmt: skip
+    head = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            start_new_session=True)  # fmt: skip
+    try:
+        address = head.stdout.readline().strip()
+        assert address, "the cluster process printed no address"
+        out = tmp_path / "out"
+        run = subprocess.run([*FSGLOVE, "batch", str(archive / "take1.mcap"), "--to", "bvh", "--out", str(out), "--quiet",
+                              "--engine", "ray", "--address", address], cwd=ROOT, capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert run.returncode == 0, run.stderr
+        assert "2 done, 0 failed" in run.stdout
+        workers = {t["worker"]["pid"] for t in _manifest(out)["tasks"].values()}
+        assert head.pid not in workers and os.getpid() not in workers
+    finally:
+        os.killpg(head.pid, signal.SIGKILL)
+        head.wait(10)

@@ -85,6 +85,10 @@ class RayEngine:
         self._remotes: dict[Callable, Any] = {}
         # One thread per task's BLAS/torch: the cluster's CPUs are the parallelism.
         env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
+        if address and "RAY_AUTH_MODE" not in os.environ and os.path.isfile(os.path.expanduser("~/.ray/auth_token")):
+            # A cluster started on this machine or account by Ray ≥ 2.5x authenticates with this token;
+            # a joining driver must say so itself.
+            os.environ["RAY_AUTH_MODE"] = "token"
         try:
             if address:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)

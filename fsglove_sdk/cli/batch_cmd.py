@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     except (PluginError, InputError) as exc:
         raise CliError(str(exc)) from None
     try:
-        engine = make_engine(args.engine, args.workers or default_workers(), args.address)
+        engine = make_engine(args.engine, args.workers or (0 if args.address else default_workers()), args.address)
     except EngineError as exc:
         raise CommandFailed(str(exc)) from None
     try:
