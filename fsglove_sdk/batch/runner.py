@@ -150,7 +150,7 @@ def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, st
     params = {"formats": list(formats), "robots": list(robots), "sdk": __version__}
     phash = params_hash(params)
     staged: dict[str, LocalCopy] = {}
-    inflight: dict[Any, tuple[str, str]] = {}
+    inflight: dict[Any, tuple[str, str, dict[str, Any]]] = {}
     queue: list[tuple[Callable, dict[str, Any], str, str]] = []
     total = 0
 
