@@ -22,11 +22,11 @@ SIM_RESIDUALS = {"heading_spread_deg": 2.5, "hold_residual_deg": {"rest": [0.4] 
 
 
 def write_sim_recording(path: Path, duration_s: float = 1.0, seed: int = 0, hands: tuple[str, ...] = ("right", "left"),
-                        rate_hz: int = 100) -> Path:  # fmt: skip
-    """One simulated two-hand (or one-hand) recording at ``path``; returns ``path``."""
+                        rate_hz: int = 100, chunk_size: int = 1 << 20) -> Path:  # fmt: skip
+    """One simulated two-hand (or one-hand) recording at ``path`` (MCAP chunks of ``chunk_size`` bytes); returns ``path``."""
     sims = [simulate_glove_frames(h, duration_s=duration_s, rate_hz=rate_hz, seed=seed * 10 + k) for k, h in enumerate(hands)]
     profiles = [replace(s.profile, residuals=dict(SIM_RESIDUALS)) for s in sims]
-    exporter = load(GROUP_EXPORTERS, "mcap")(str(path), {"profiles": profiles})
+    exporter = load(GROUP_EXPORTERS, "mcap")(str(path), {"profiles": profiles, "chunk_size": chunk_size})
     try:
         for frames in zip(*(s.frames for s in sims)):
             for frame in frames:

@@ -273,3 +273,18 @@ def test_an_existing_cluster_by_address(archive: Path, tmp_path: Path) -> None:
     finally:
         os.killpg(head.pid, signal.SIGKILL)
         head.wait(10)
+
+
+def test_a_damaged_chunk_is_skipped_and_counted_in_the_qa(archive: Path, tmp_path: Path, local_engine) -> None:
+    write_sim_recording(tmp_path / "small_chunks.mcap", duration_s=1.0, seed=3, chunk_size=32 << 10)
+    data = bytearray((tmp_path / "small_chunks.mcap").read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 16] = bytes(16)  # inside a zstd chunk: its CRC no longer matches
+    (tmp_path / "arch").mkdir()
+    (tmp_path / "arch" / "hurt.mcap").write_bytes(bytes(data))
+    report = run_batch([str(tmp_path / "arch")], tmp_path / "out", ["bvh"], [], local_engine)
+    assert sorted(report.done) == ["hurt/left", "hurt/right"]
+    qa = [t["qa"] for t in _manifest(tmp_path / "out")["tasks"].values()]
+    assert all(q["damaged_records"] >= 1 for q in qa)
+    assert sum(q["frames"] for q in qa) < 200  # the damaged chunk's frames are gone, the rest converted
+    assert any(q["gaps"] >= 1 and q["gap_s"] > 0 for q in qa)  # and the hole they leave is a gap
