@@ -64,7 +64,7 @@ START_S = 60.0
 PHASE_MARGIN_S = 30.0
 """Slack past the simulated session's own length before a calibration or stream phase fails."""
 
-IDLE_S = 3.0
+IDLE_S = 10.0
 """The client's idle limit: a stream silent this long has ended (or failed)."""
 
 MAX_INPUT_AGE_S = 0.025
