@@ -155,3 +155,14 @@ def test_arrival_is_the_earliest_fresh_sample():
     frame = make_frame(0, 5_000_000_000)
     frame.samples[3].host_time_ns = 4_990_000_000
     assert arrival_time_ns(frame) == 4_990_000_000  # IMU 15 is older but stale: not an arrival
+
+
+def test_sinks_in_their_own_process_get_every_frame_and_report_a_failure_at_close(tmp_path):
+    from fsglove_sdk.pipeline import ProcessSink
+    from pipeline_sinks import seq_sinks
+
+    report = Pipeline([], [ProcessSink(seq_sinks, (str(tmp_path), 4), name="files")]).run(frames(10))
+    assert (tmp_path / "ok.txt").read_text().split() == [*map(str, range(10)), "closed"]
+    # The failing sink stopped at its bad frame, was still closed, and the failure is named.
+    assert (tmp_path / "bad.txt").read_text().split() == ["0", "1", "2", "3", "closed"]
+    assert "seqs:bad.txt: OSError: disk full" in report.sink_errors["files"]
