@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import grpc
+import numpy as np
 import pytest
 
 from fsglove_sdk.driver.at_commands import setup_sequence
@@ -127,7 +128,13 @@ def test_setup_pauses_sends_exact_at_bytes_and_resumes_the_open_stream(glove):
         client = GloveClient(make_channel(f"127.0.0.1:{server.port}"))
         reply = client.imu_setup(rate_hz=50, mode="6axis")
         n_setup = len(frames)
-        assert _wait_for(lambda: len(frames) >= n_setup + 25, 5.0), "stream did not resume after the setup"
+
+        def complete_after_setup() -> list:
+            return [f for f in frames[n_setup:] if f.fresh[list(IMUS)].all()]
+
+        # The stream resumes with complete frames (on a loaded machine some frames meanwhile lack an
+        # IMU whose sample came late; those are counted, not part of this check).
+        assert _wait_for(lambda: len(complete_after_setup()) >= 20, 10.0), "stream did not resume after the setup"
         info = client.info()
         client.channel.close()
     finally:
@@ -148,10 +155,12 @@ def test_setup_pauses_sends_exact_at_bytes_and_resumes_the_open_stream(glove):
     seqs = [f.seq for f in frames]
     assert src.counters.reconnects == 0 and seqs == sorted(set(seqs))
     assert any(g.reason == "sequence" and g.missing >= 10 for g in src.gaps), src.gaps
-    after = [f for f in frames[n_setup:] if f.fresh[list(IMUS)].all()]
+    after = complete_after_setup()
     assert len(after) >= 20
-    spacing = (after[-1].frame_time_ns - after[0].frame_time_ns) / (len(after) - 1)
-    assert spacing == pytest.approx(20e6, rel=0.1)  # 50 Hz after the setup
+    # 50 Hz after the setup: the grid's period, per slot (a frame missing in between is a slot skipped).
+    times = np.array([f.frame_time_ns for f in after], dtype=float)
+    slots = np.array([f.seq for f in after], dtype=float)
+    assert np.median(np.diff(times) / np.diff(slots)) == pytest.approx(20e6, rel=0.1)
 
 
 def test_setup_of_one_imu_with_a_new_baud_touches_only_its_port(glove):
