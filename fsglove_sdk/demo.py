@@ -402,7 +402,7 @@ class _HandRun:
         exports = ProcessSink(demo_exporters, (str(stem), str(self.report.profile_path), self.hand.value), name="exporters")
         scoring = _ScoringSink(self._client)
         pipeline = Pipeline(
-            [TrackerStage(self._aligner), HandStage(HandTracker(profile, self.model, refiner=refiner)),
+            [TrackerStage(self._aligner, hold_s=TRACKER_HOLD_S), HandStage(HandTracker(profile, self.model, refiner=refiner)),
              RetargetStage(retargeter)],
             [exports, scoring],
             stop=self._session_over,
@@ -584,10 +584,14 @@ class _TruthIndex:
 
 
 
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
 def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue") -> None:
     """One hand end to end in this (child) process; events, then the report or the error, go to ``events``."""
     # SIGTERM (the parent giving up) unwinds like Ctrl-C, so exports are finalised on the way out.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _interrupt)
     side = HandSide.parse(hand)
     try:
         run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)))

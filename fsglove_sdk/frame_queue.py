@@ -49,21 +49,11 @@ class FrameQueue(Generic[T]):
         self.idle_timeout_s = idle_timeout_s
         self.name = name
         self.dropped = 0
-        self.put_count = 0
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    @property
-    def closed(self) -> bool:
-        return self._closed
 
     def put_many(self, items: Iterable[T]) -> None:
         """Append items (dropping the oldest beyond ``maxlen``) and wake the consumer."""
         with self._cond:
-            before = len(self._items)
             self._items.extend(items)
-            self.put_count += len(self._items) - before
             excess = len(self._items) - self._maxlen
             for _ in range(max(excess, 0)):
                 self._items.popleft()
