@@ -245,16 +245,7 @@ def frame_from_message(
         )
         fresh[k] = st.fresh
         age[k] = st.age_ns
-    return GloveFrame(
-        frame_time_ns=msg.frame_time_ns + shift_ns,
-        samples=samples,
-        fresh=fresh,
-        age_ns=age,
-        hand=hand,
-        glove_id=glove_id,
-        seq=msg.seq,
-        clock_offset_ns=msg.clock_offset_ns + shift_ns,
-    )
+    return _glove_frame(msg, samples, fresh, age, glove_id, hand, shift_ns)
 
 
 def _frame_from_packed(msg: pb.GloveFrame, glove_id: str, hand: HandSide, shift_ns: int) -> GloveFrame:
@@ -307,16 +298,7 @@ def _frame_from_packed(msg: pb.GloveFrame, glove_id: str, hand: HandSide, shift_
         )
         fresh[k] = fresh_in[i]
         age[k] = age_in[i]
-    return GloveFrame(
-        frame_time_ns=msg.frame_time_ns + shift_ns,
-        samples=samples,
-        fresh=fresh,
-        age_ns=age,
-        hand=hand,
-        glove_id=glove_id,
-        seq=msg.seq,
-        clock_offset_ns=msg.clock_offset_ns + shift_ns,
-    )
+    return _glove_frame(msg, samples, fresh, age, glove_id, hand, shift_ns)
 
 
 def health_to_message(h: ImuHealth) -> pb.ImuHealth:
@@ -369,3 +351,18 @@ def encode_batch(frames: list[bytes], header: pb.FrameBatch) -> bytes:
         parts.append(_varint(len(f)))
         parts.append(f)
     return b"".join(parts)
+
+
+def _glove_frame(msg: pb.GloveFrame, samples: list, fresh: np.ndarray, age: np.ndarray, glove_id: str,
+                 hand: HandSide, shift_ns: int) -> GloveFrame:  # fmt: skip
+    """The decoded frame, its times moved onto the local clock by ``shift_ns``."""
+    return GloveFrame(
+        frame_time_ns=msg.frame_time_ns + shift_ns,
+        samples=samples,
+        fresh=fresh,
+        age_ns=age,
+        hand=hand,
+        glove_id=glove_id,
+        seq=msg.seq,
+        clock_offset_ns=msg.clock_offset_ns + shift_ns,
+    )
