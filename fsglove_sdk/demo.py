@@ -286,7 +286,9 @@ class _HandRun:
         self.calibration_s = len(performance.motion) / 100.0
         self.session_s = len(self.motion) / 100.0
         self.report.stream_ticks = len(self.motion) - len(performance.motion)
-        self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion)
+        # The simulated user waits, hand still, for the solve before using the hand (the app says when):
+        # however long a busy machine takes to solve, the streamed part of the session is all there.
+        self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion, wait_at=len(performance.motion))
         self.true_hand = FastHand(self.model, self.betas)
         # The tracker's world and its mount on the hand: what the calibration must find.
         self.model_R_trackerworld = axis_angle_to_matrix(np.array([0.0, 0.7 if hand is HandSide.RIGHT else -0.5, 0.1]))
@@ -342,6 +344,7 @@ class _HandRun:
             frames = self._client.frames()
             result, calib_frames = self._calibrate(frames)
             self._align_tracker(calib_frames)
+            self.glove.go_on()
             self._stream(frames, result)
         finally:
             self.close()
@@ -467,7 +470,7 @@ class _HandRun:
             tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
             if hand_frame.tracked:
                 wrist_err.append(np.linalg.norm(hand_frame.world_p_wrist - (rest_wrist + truth.wrist_position)) * 1e3)
-            index = int(truth.frame_index)
+            index = self.glove.motion_index(int(truth.frame_index))
             in_pinch = next((f for f, (a, b) in heldout.items() if a + 20 <= index < b), None)
             if in_pinch or n % MESH_EVERY == 0:
                 est_v, est_j, _ = est_hand.forward(_hand_local(hand_frame.pose))
@@ -639,7 +642,8 @@ def run_demo(
         for i, hand in enumerate(sides)
     }
     # Generous: the session's own length (calibration ≈ 40 s + stream), start-up and pictures.
-    deadline = time.monotonic() + START_S + 2 * PHASE_MARGIN_S + 60.0 + stream_s
+    limit_s = START_S + 2 * PHASE_MARGIN_S + 60.0 + stream_s
+    deadline = time.monotonic() + limit_s
     reports: dict[str, HandReport] = {}
     errors: list[str] = []
     try:
@@ -654,7 +658,7 @@ def run_demo(
                     errors += [f"{h} hand: its process died (exit code {procs[h].exitcode})" for h in dead]
                     break
                 if time.monotonic() > deadline:
-                    errors.append(f"demo did not finish within {deadline - start:.0f} s")
+                    errors.append(f"demo did not finish within {limit_s:.0f} s")
                     break
                 continue
             if kind == "result":

@@ -160,3 +160,36 @@ def test_cli_sim_writes_configs(tmp_path, capsys):
     assert all(p.url in out for p in right.ports + left.ports)
     assert main(["sim", "--rate", "7"]) == 2
     assert "--rate 7: not an HI229 rate" in capsys.readouterr().err
+
+
+def test_a_waiting_user_holds_the_pose_and_goes_on_with_the_motion():
+    """Up to ``wait_at`` the motion plays; then the previous pose is held, streamed, until ``go_on``."""
+    from fsglove_sdk.sim.motion import join
+
+    bent = np.zeros((16, 3))
+    bent[2:4, 2] = 0.8
+    motion = join([static_pose(np.zeros((16, 3)), 0.3, 100.0), static_pose(bent, 0.3, 100.0)], 100.0)
+    glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=30).start()
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(glove.ground_truth) < 60 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(glove.ground_truth) >= 60, "the glove streams while the user waits"
+        glove.go_on()
+        assert glove.wait(30.0)
+    finally:
+        glove.stop()
+    gt = glove.ground_truth.arrays()
+    ticks = len(gt["frame_index"])
+    assert glove.waited_ticks >= 30 and ticks == len(motion) + glove.waited_ticks
+    played = [glove.motion_index(t) for t in range(ticks)]
+    assert played[:30] == list(range(30)) and played[-30:] == list(range(30, 60))
+    assert set(played[30:30 + glove.waited_ticks]) == {29}
+    np.testing.assert_allclose(gt["pose"], motion.pose[played])
+
+
+def test_wait_needs_a_motion_that_long():
+    with pytest.raises(ValueError, match="wait_at=5"):
+        SimulatedGlove(wait_at=5)
+    with pytest.raises(ValueError, match="wait_at=99"):
+        SimulatedGlove(motion=static_pose(np.zeros((16, 3)), 0.5, 100.0), wait_at=99)

@@ -50,6 +50,9 @@ _AHEAD_CHUNKS = 3
 PRECOMPUTE_S = 180.0
 """Runs up to this long are computed whole before streaming starts."""
 
+WAIT_CHUNK_TICKS = 10
+"""Ticks per chunk while the simulated user waits: small, so ``go_on`` takes effect within a few chunks."""
+
 
 def encode_sync_free(imu: int, timestamp_ms: int, quat: np.ndarray, acc: np.ndarray, gyro: np.ndarray,
                      mag: np.ndarray, euler: np.ndarray) -> tuple[bytes, np.ndarray]:  # fmt: skip
@@ -116,6 +119,9 @@ class SimulatedGlove:
         profile: Noise profile name or ``NoiseProfile``.
         duration_s: Stop after this long; ``None`` runs until ``stop()``.
         motion: A ground-truth motion to play (its length bounds the run); random if ``None``.
+        wait_at: Sample of ``motion`` at which the simulated user waits, holding the previous
+            sample's pose while the glove keeps streaming, until ``go_on()`` (as a user waits for
+            the app to finish a calibration); ``None``: no wait.
         motion_spec: Segment mix and rate bounds for random motion.
         glove_id: Id written to the config; ``sim-<hand>-<seed>`` if ``None``.
     """
@@ -130,11 +136,14 @@ class SimulatedGlove:
         motion: Motion | None = None,
         motion_spec: MotionSpec | None = None,
         glove_id: str | None = None,
+        wait_at: int | None = None,
     ) -> None:
         if rate_hz <= 0:
             raise ValueError(f"SimulatedGlove: rate_hz must be > 0, got {rate_hz}")
         if duration_s is not None and duration_s <= 0:
             raise ValueError(f"SimulatedGlove: duration_s must be > 0, got {duration_s}")
+        if wait_at is not None and (motion is None or not 0 < wait_at <= len(motion)):
+            raise ValueError(f"SimulatedGlove: wait_at={wait_at} needs a motion with more samples than that")
         self.hand = HandSide.parse(hand)
         self.rate_hz = int(rate_hz)
         self.seed = int(seed)
@@ -155,7 +164,12 @@ class SimulatedGlove:
         if motion is not None:
             total = len(motion) if total is None else min(total, len(motion))
         self.total_frames = total
-        """Ticks the run will produce, ``None`` for an endless run."""
+        """Motion samples the run will play (plus the ticks of any wait), ``None`` for an endless run."""
+        self._wait_at = wait_at
+        self._go_on = threading.Event()
+        self._played = 0
+        self.waited_ticks = 0
+        """Ticks the simulated user spent waiting at ``wait_at`` (final once the run has gone on)."""
         self.ground_truth = GroundTruth(self.wearing, self.hand, self.rate_hz, self.port_imus)
         self._produced = 0
         self._last_angles: np.ndarray | None = None
@@ -190,9 +204,31 @@ class SimulatedGlove:
         """True once the writer has written its last tick (or was stopped)."""
         return self._finished.is_set()
 
+    def go_on(self) -> None:
+        """End the wait at ``wait_at``: the simulated user moves on with the motion."""
+        self._go_on.set()
+
+    def _waiting(self) -> bool:
+        return self._played == self._wait_at and not self._go_on.is_set()
+
+    def motion_index(self, tick: int) -> int:
+        """The ``motion`` sample a tick played (a tick of the wait played the sample before ``wait_at``)."""
+        if self._wait_at is None or tick < self._wait_at:
+            return tick
+        return max(self._wait_at - 1, tick - self.waited_ticks)
+
     def _next_motion(self, n: int) -> Motion:
         if self._motion is not None:
-            return self._motion.slice(self._produced, self._produced + n)
+            if self._waiting():
+                last = self._motion.slice(self._played - 1, self._played)
+                still = np.zeros((n, *last.angle_rates.shape[1:]))
+                self.waited_ticks += n
+                return Motion(np.repeat(last.times_ns, n), np.repeat(last.angles, n, axis=0), still,
+                              np.repeat(last.pose, n, axis=0), np.repeat(last.wrist_position, n, axis=0),
+                              np.zeros((n, 3)), np.repeat(last.segment, n), last.hand)  # fmt: skip
+            motion = self._motion.slice(self._played, self._played + n)
+            self._played += len(motion)
+            return motion
         spec = replace(self._spec, duration_s=n / self.rate_hz)
         motion = generate_motion(spec, self._rng_motion, self.hand, self._frames, self._last_angles, self._last_position,
                                  self._produced * self.period_ns)  # fmt: skip
@@ -201,9 +237,14 @@ class SimulatedGlove:
 
     def _produce(self) -> list[_Tick]:
         """The next chunk of ticks (empty when the run is over)."""
-        n = round(CHUNK_S * self.rate_hz)
-        if self.total_frames is not None:
-            n = min(n, self.total_frames - self._produced)
+        if self._waiting():
+            n = WAIT_CHUNK_TICKS
+        else:
+            n = round(CHUNK_S * self.rate_hz)
+            if self._wait_at is not None and self._played < self._wait_at:
+                n = min(n, self._wait_at - self._played)
+            if self.total_frames is not None:
+                n = min(n, self.total_frames - (self._played if self._motion is not None else self._produced))
         if n <= 0:
             return []
         motion = self._next_motion(n)
@@ -257,9 +298,11 @@ class SimulatedGlove:
             raise RuntimeError("SimulatedGlove.start: already started")
         self.open()
         first = self._produce()
-        if self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz:
-            while ticks := self._produce():
-                first += ticks
+        whole = self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz
+        # A wait's length is up to ``go_on``: the run is computed up to the wait, and on from there as it streams.
+        while whole and not self._waiting() and (ticks := self._produce()):
+            first += ticks
+        if whole and not self._waiting():
             producer = None
         else:
             producer = threading.Thread(target=self._producer, name="fsglove-sim-producer", daemon=True)
@@ -393,8 +436,10 @@ class SimulatedGlove:
 
         Host times are the simulated schedule (tick ``k`` at ``k`` periods, ns). The files
         are raw serial byte streams for codec and driver replay tests; a serial URL cannot
-        open them. Use a fresh glove: this consumes the run ``start`` would stream.
+        open them. Use a fresh glove: this consumes the run ``start`` would stream. Nobody
+        waits for a file: a ``wait_at`` is skipped.
         """
+        self._go_on.set()
         if self._ports:
             raise RuntimeError("SimulatedGlove.render_to_files: the glove is streaming on ptys")
         if duration_s is not None:

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 from pythonosc.dispatcher import Dispatcher
-from pythonosc.osc_server import ThreadingOSCUDPServer
+from pythonosc.osc_server import BlockingOSCUDPServer
 
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.datamodel import HandSide
@@ -45,7 +45,11 @@ def _unity_mul(a, b):
 
 
 class Receiver:
-    """A python-osc UDP server collecting VMC messages by bundle (one frame per /VMC/Ext/T)."""
+    """A python-osc UDP server collecting VMC messages by bundle (one frame per /VMC/Ext/T).
+
+    One thread handles the datagrams in arrival order, as a game engine's receiver does (a thread
+    per datagram, python-osc's threading server, reorders them on a busy machine).
+    """
 
     def __init__(self):
         self.frames = []
@@ -57,7 +61,7 @@ class Receiver:
         d.map("/VMC/Ext/T", self._time)
         d.map("/VMC/Ext/Root/Pos", lambda addr, *args: self.other.append((addr, args)))
         d.map("/VMC/Ext/OK", lambda addr, *args: self.other.append((addr, args)))
-        self.server = ThreadingOSCUDPServer(("127.0.0.1", 0), d)
+        self.server = BlockingOSCUDPServer(("127.0.0.1", 0), d)
         self.port = self.server.server_address[1]
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
         self.thread.start()

@@ -213,10 +213,11 @@ class LeapHardwareOutput(RobotOutput):
         if not self.bus.is_open:
             return
         self.torque_off_attempts += 1
+        # The time is taken before the packet goes out: whoever sees the servos go limp sees it set.
+        if self.torque_on:
+            self.torque_off_time = self.clock()
         try:
             self.bus.broadcast_torque_off()
-            if self.torque_on:
-                self.torque_off_time = self.clock()
             self.torque_on = False
             self.bus.write(ct.TORQUE_ENABLE, 0)
         except LeapBusError as exc:
