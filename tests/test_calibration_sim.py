@@ -82,6 +82,54 @@ def test_a_hold_that_moved_is_rejected_naming_the_imu(scene):
     assert "rest" not in session.capture.holds
 
 
+def _with_stale(frames, imu, indices, gyro=None):
+    """Frames where ``imu`` is stale at ``indices`` (repeating its sample, optionally with ``gyro``)."""
+    out = []
+    for i, f in enumerate(frames):
+        if i in indices:
+            samples, fresh = list(f.samples), f.fresh.copy()
+            fresh[imu] = False
+            if gyro is not None:
+                samples[imu] = dataclasses.replace(samples[imu], gyro=np.asarray(gyro, dtype=float))
+            f = dataclasses.replace(f, samples=samples, fresh=fresh)
+        out.append(f)
+    return out
+
+
+def test_a_stale_sample_from_a_movement_does_not_reject_a_hold(scene):
+    """A stale slot repeats an older sample (here one still showing the movement into the hold): not judged."""
+    frames = _with_stale(scene.frames[:290], 8, range(200, 210), gyro=[0.0, 0.0, 80.0])
+    session = CalibrationSession()
+    messages = [session.feed(f) for f in frames]
+    assert not [m for m in messages[200:212] if "rejected" in m.message]
+    assert "rest" in session.capture.holds
+
+
+def test_an_imu_silent_through_the_window_holds_the_hold_back(scene):
+    frames = _with_stale(scene.frames[:260], 8, range(200, 260))
+    session = CalibrationSession()
+    messages = [session.feed(f) for f in frames]
+    rejected = [m for m in messages[200:260] if "rejected" in m.message]
+    assert rejected and "IMU 8 (little2) sent no fresh sample for 0.3 s" in rejected[0].message
+    assert "rest" not in session.capture.holds
+
+
+def test_functional_motion_keeps_only_fresh_readings(scene):
+    """Stale slots are NaN in the functional capture (out of step with the neighbours' fresh ones); it still calibrates."""
+    frames = _with_stale(scene.frames, 5, set(range(1, len(scene.frames), 2)))
+    capture = _capture(frames)
+    stale = np.isnan(capture.functional[..., 0])
+    assert stale[:, 5].mean() == pytest.approx(0.5, abs=0.02) and not stale[:, np.arange(16) != 5].any()
+    calibrate(capture, scene.model, solve_shape=False)
+
+
+def test_functional_motion_with_too_few_complete_frames_says_so(scene):
+    frames = _with_stale(scene.frames, 5, {i for i in range(len(scene.frames)) if i % 20})
+    session = CalibrationSession()
+    messages = [session.feed(f).message for f in frames]
+    assert any("frames had every IMU fresh (need 64)" in m for m in messages)
+
+
 def test_missing_imu_is_refused(scene):
     capture = _capture(scene.frames)
     capture.holds["x_rotation"][9] = np.nan

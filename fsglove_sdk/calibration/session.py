@@ -78,6 +78,9 @@ class SessionOptions:
     """A new reference hold must be at least this far (dorsum) from the previous one."""
     min_motion_deg: float = 60.0
     """Each finger IMU must turn at least this much over the functional motion."""
+    min_complete_frames: int = 64
+    """Frames with every IMU fresh the functional motion must hold (the solver samples 32 of them);
+    on a busy link the step records on, up to three times ``motion_s``, until it has them."""
     stillness: StillnessThresholds = field(default_factory=StillnessThresholds)
 
 
@@ -111,7 +114,8 @@ class CalibrationCapture:
     Attributes:
         holds: Step name → ``(16, 4)`` robust mean of the hold.
         hold_spread_deg: Step name → ``(16,)`` orientation spread in the hold, degrees.
-        functional: ``(T, 16, 4)`` readings during the functional motion.
+        functional: ``(T, 16, 4)`` readings during the functional motion, NaN where an IMU was stale
+            (a stale slot repeats an older reading, out of step with its neighbours').
         pinches: Finger → ``(16, 4)`` robust mean of the pinch hold.
         tracker: Step name → mean tracker pose during the hold (when a tracker was fed).
         hand / glove_id: From the frames.
@@ -241,12 +245,10 @@ class CalibrationSession:
                 self._message = "Holding — keep still."
             return self._progress(self._state, 0.0, still)
         if not still.still:
-            name = JOINT_NAMES[still.worst_imu]
-            self._message = (
-                f"Hold rejected: IMU {still.worst_imu} ({name}) moved "
-                f"({still.gyro_dps[still.worst_imu]:.0f} deg/s, {still.spread_deg[still.worst_imu]:.1f}° spread). "
-                f"Hold still for {duration:.1f} s."
-            )
+            k = still.worst_imu
+            why = (f"sent no fresh sample for {self.options.stillness.window_s:g} s" if still.silent[k] else
+                   f"moved ({still.gyro_dps[k]:.0f} deg/s, {still.spread_deg[k]:.1f}° spread)")  # fmt: skip
+            self._message = f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) {why}. Hold still for {duration:.1f} s."
             self._state = StepState.WAITING
             return self._progress(StepState.WAITING, 0.0, still)
         self._window.append(frame)
@@ -292,13 +294,20 @@ class CalibrationSession:
         elapsed = (frame.frame_time_ns - self._hold_start_ns) / 1e9
         if elapsed < self.options.motion_s:
             return self._progress(StepState.COLLECTING, elapsed / self.options.motion_s, still)
-        quats = np.stack([f.quaternions() for f in self._window])
-        turned = np.rad2deg(np.nanmax(quat_angle(quats, quats[:1]), axis=0))
+        quats = np.stack([np.where(f.fresh[:, None], f.quaternions(), np.nan) for f in self._window])
+        complete = int((~np.isnan(quats).any(axis=(1, 2))).sum())
+        if complete < self.options.min_complete_frames and elapsed < 3 * self.options.motion_s:
+            return self._progress(StepState.COLLECTING, 0.99, still)
+        first = quats[np.argmax(~np.isnan(quats[..., 0]), axis=0), np.arange(NUM_IMUS)]
+        with np.errstate(invalid="ignore"):
+            turned = np.rad2deg(np.nan_to_num(quat_angle(quats, first[None]), nan=0.0).max(axis=0))
         lazy = [k for k in range(1, NUM_IMUS) if not turned[k] >= self.options.min_motion_deg]
-        if lazy:
+        if lazy or complete < self.options.min_complete_frames:
             self._message = (
-                "Not enough motion from " + ", ".join(f"IMU {k} ({JOINT_NAMES[k]})" for k in lazy) + "; move every finger through its range and try again."
-            )
+                ("Not enough motion from " + ", ".join(f"IMU {k} ({JOINT_NAMES[k]})" for k in lazy) + "; move every finger through its range and try again.")
+                if lazy else f"Only {complete} frames had every IMU fresh (need {self.options.min_complete_frames}): the link is dropping samples; "
+                             "check the IMU health, then move again."
+            )  # fmt: skip
             self._state = StepState.WAITING
             self._window = []
             return self._progress(StepState.WAITING, 0.0, still)

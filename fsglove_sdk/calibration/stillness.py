@@ -3,6 +3,11 @@
 A hold is still when every IMU's angular rate stays low and its orientation
 spread over the window stays small. Both are read straight from the IMUs, so
 stillness is known before any calibration exists.
+
+Only fresh samples are judged: a stale slot repeats an older sample (its gyro from
+whenever that was), which says nothing about the window. An IMU that has sent data but
+nothing fresh within the window cannot be judged, so the window is not still; an IMU that
+never sent anything (a dead one) does not block stillness.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsglove_sdk.datamodel import GloveFrame
+from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame
 from fsglove_sdk.rotations import quat_angle
 
 
@@ -36,11 +41,12 @@ class Stillness:
     """Stillness of the latest window.
 
     Attributes:
-        still: True when every IMU is within the thresholds.
+        still: True when every IMU is within the thresholds and none that has data went silent.
         score: 0 (moving fast) .. 1 (perfectly still): a meter for a UI.
-        worst_imu: The IMU furthest beyond (or closest to) its limits.
-        gyro_dps: ``(16,)`` peak angular rate per IMU over the window, deg/s.
-        spread_deg: ``(16,)`` orientation spread per IMU over the window, degrees.
+        worst_imu: The IMU furthest beyond (or closest to) its limits; a silent one first.
+        gyro_dps: ``(16,)`` peak angular rate per IMU over the window's fresh samples, deg/s.
+        spread_deg: ``(16,)`` orientation spread per IMU over the window's fresh samples, degrees.
+        silent: ``(16,)`` bool, IMUs that have sent data but no fresh sample within the window.
     """
 
     still: bool
@@ -48,6 +54,7 @@ class Stillness:
     worst_imu: int
     gyro_dps: np.ndarray
     spread_deg: np.ndarray
+    silent: np.ndarray
 
 
 class StillnessDetector:
@@ -56,31 +63,38 @@ class StillnessDetector:
     def __init__(self, thresholds: StillnessThresholds | None = None) -> None:
         self.thresholds = thresholds or StillnessThresholds()
         self._frames: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
+        self._has_data = np.zeros(NUM_IMUS, dtype=bool)
 
     def reset(self) -> None:
         self._frames.clear()
 
     def update(self, frame: GloveFrame) -> Stillness:
-        """Add a frame and rate the window (IMUs without a sample count as still)."""
-        quats = frame.quaternions()
-        gyro = np.linalg.norm(np.array([s.gyro if s is not None else (0.0, 0.0, 0.0) for s in frame.samples]), axis=1)
+        """Add a frame and rate the window's fresh samples."""
+        fresh = np.array([bool(f) and s is not None for f, s in zip(frame.fresh, frame.samples)])
+        quats = np.where(fresh[:, None], frame.quaternions(), np.nan)
+        gyro = np.array([np.linalg.norm(s.gyro) if ok else np.nan for s, ok in zip(frame.samples, fresh)])
+        self._has_data |= fresh
         self._frames.append((frame.frame_time_ns, quats, gyro))
         horizon = frame.frame_time_ns - int(self.thresholds.window_s * 1e9)
         while self._frames and self._frames[0][0] < horizon:
             self._frames.popleft()
         q = np.stack([f[1] for f in self._frames])
         g = np.stack([f[2] for f in self._frames])
-        ref = q[-1]
-        spread = np.rad2deg(np.nanmax(np.nan_to_num(quat_angle(q, ref[None]), nan=0.0), axis=0))
-        peak_gyro = g.max(axis=0)
+        seen = ~np.isnan(g)
+        silent = self._has_data & ~seen.any(axis=0)
+        # Spread about each IMU's newest fresh orientation in the window.
+        newest = q[np.where(seen.any(axis=0), seen.shape[0] - 1 - np.argmax(seen[::-1], axis=0), 0), np.arange(q.shape[1])]
+        spread = np.rad2deg(np.nan_to_num(quat_angle(q, newest[None]), nan=0.0).max(axis=0))
+        peak_gyro = np.nan_to_num(g, nan=0.0).max(axis=0)
         t = self.thresholds
         ratio = np.maximum(peak_gyro / t.gyro_dps, spread / t.spread_deg)
-        worst = int(np.argmax(ratio))
+        worst = int(np.argmax(silent)) if silent.any() else int(np.argmax(ratio))
         return Stillness(
-            still=bool(ratio.max() <= 1.0),
-            score=float(np.clip(1.5 - 0.5 * ratio.max(), 0.0, 1.0)),
+            still=bool(ratio.max() <= 1.0 and not silent.any()),
+            score=float(np.clip(1.5 - 0.5 * ratio.max(), 0.0, 1.0)) * float(not silent.any()),
             worst_imu=worst,
             gyro_dps=peak_gyro,
             spread_deg=spread,
+            silent=silent,
         )
 
