@@ -20,8 +20,9 @@ demo: $(STAMP)
 	$(VENV)/bin/fsglove demo
 
 # One torch/BLAS thread per process: the suite's small problems run faster that way on 2 cores.
+# Two pytest workers (pytest-xdist), each taking whole test files, so module fixtures run once.
 test: $(STAMP)
-	OMP_NUM_THREADS=1 $(PY) -m pytest -q
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile
 
 # The browser test drives the Debian chromium package (never a downloaded browser).
 test-slow: $(STAMP)

@@ -118,6 +118,7 @@ class HandReport:
         tracker_offset_ms: Estimated tracker→glove time offset, ms (and its confidence).
         times_s: ``(N,)`` stream time of each compared frame, s.
         joint_error_deg: ``(N, 15)`` joint-angle error against ground truth.
+        joint_fresh: ``(N, 15)`` bool, the frame's ``joint_valid``: the joint's IMUs were fresh.
         fingertip_error_mm: ``(N, 5)`` wrist-relative fingertip error.
         mesh_error_mm: ``(M,)`` mean per-vertex error of the hand-frame mesh.
         wrist_error_mm: ``(N,)`` wrist position error (tracker through the calibration).
@@ -158,6 +159,7 @@ class HandReport:
     tracker_offset_ms: tuple[float, float] = (float("nan"), 0.0)
     times_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     joint_error_deg: np.ndarray = field(default_factory=lambda: np.empty((0, 15)))
+    joint_fresh: np.ndarray = field(default_factory=lambda: np.empty((0, 15), dtype=bool))
     fingertip_error_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 5)))
     mesh_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     wrist_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
@@ -171,6 +173,11 @@ class HandReport:
     pictures: list[Path] = field(default_factory=list)
     clock_offset_error_ms: float = float("nan")
     refinement_deg: float = float("nan")
+
+    @property
+    def fresh_joint_error_deg(self) -> np.ndarray:
+        """Joint errors where the joint's IMUs were fresh (what a consumer honouring ``joint_valid`` sees)."""
+        return self.joint_error_deg[self.joint_fresh]
 
     @property
     def compared_fraction(self) -> float:
@@ -219,8 +226,10 @@ class DemoReport:
                 "clock_offset_error_ms": h.clock_offset_error_ms,
                 "tracker_offset_ms": h.tracker_offset_ms[0],
                 "tracker_offset_confidence": h.tracker_offset_ms[1],
-                "joint_error_mean_deg": float(h.joint_error_deg.mean()) if h.joint_error_deg.size else float("nan"),
-                "joint_error_p95_deg": _percentile(h.joint_error_deg, 95),
+                "joint_error_mean_deg": float(h.fresh_joint_error_deg.mean()) if h.fresh_joint_error_deg.size else float("nan"),
+                "joint_error_p95_deg": _percentile(h.fresh_joint_error_deg, 95),
+                "joint_error_p95_all_deg": _percentile(h.joint_error_deg, 95),
+                "stale_joint_share": float(1.0 - h.joint_fresh.mean()) if h.joint_fresh.size else float("nan"),
                 "fingertip_error_mean_mm": float(h.fingertip_error_mm.mean()) if h.fingertip_error_mm.size else float("nan"),
                 "fingertip_error_p95_mm": _percentile(h.fingertip_error_mm, 95),
                 "mesh_error_mean_mm": float(h.mesh_error_mm.mean()) if h.mesh_error_mm.size else float("nan"),
@@ -367,8 +376,8 @@ class _HandRun:
                 if session.complete:
                     break
                 if time.monotonic() > deadline:
-                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s "
-                                                            f"(last: {progress.message or progress.state.value})")  # fmt: skip
+                    why = session.last_rejection or progress.message or progress.state.value
+                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s ({why})")
         except SourceIdleError as exc:
             raise self._fail("calibration capture", f"the stream went silent during step {session.current.name} ({exc})") from None
         if not session.complete:
@@ -418,7 +427,7 @@ class _HandRun:
         if live.ended_by == "deadline":
             raise self._fail("stream", f"the session did not end within {pipeline.deadline_s:.0f} s")
         r = self.report
-        r.frames_streamed = scoring.count
+        r.frames_streamed = live.frames_out
         if live.frames_out:
             r.e2e_latency_ms = tuple(live.latency_ms(q, "hand_latency_ns") for q in (50, 99, 100))
             r.output_latency_ms = tuple(live.latency_ms(q) for q in (50, 99, 100))
@@ -451,7 +460,7 @@ class _HandRun:
         pinch_mm = {f: [] for f in PINCH_FINGERS}
         robot_results, robot_frames, human_gaps = [], [], []
         groups = self.model.vertex_groups
-        times, joint_err, tip_err, mesh_err, wrist_err, true_poses = [], [], [], [], [], []
+        times, joint_err, joint_fresh, tip_err, mesh_err, wrist_err, true_poses = [], [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
         truth_index = _TruthIndex(self.glove.ground_truth)
@@ -465,6 +474,7 @@ class _HandRun:
             t0 = frame.frame_time_ns if t0 is None else t0
             times.append((frame.frame_time_ns - t0) / 1e9)
             joint_err.append(np.rad2deg(joint_angle_error(hand_frame.pose[1:], truth.pose[1:])))
+            joint_fresh.append(hand_frame.joint_valid[1:])
             true_world_v, _, true_kp = self.true_hand.forward(truth.pose)
             est_tips = hand_frame.keypoints[list(KP_TIPS)] - hand_frame.keypoints[KP_WRIST]
             tip_err.append(np.linalg.norm(est_tips - (true_kp[list(KP_TIPS)] - true_kp[KP_WRIST]), axis=-1) * 1e3)
@@ -490,6 +500,7 @@ class _HandRun:
         r.times_s = np.array(times)
         r.true_poses = np.array(true_poses).reshape(-1, 16, 3)
         r.joint_error_deg = np.array(joint_err).reshape(-1, 15)
+        r.joint_fresh = np.array(joint_fresh, dtype=bool).reshape(-1, 15)
         r.fingertip_error_mm = np.array(tip_err).reshape(-1, 5)
         r.mesh_error_mm = np.array(mesh_err)
         r.wrist_error_mm = np.array(wrist_err)

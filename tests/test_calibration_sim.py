@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from fsglove_sdk.calibration.calibrate import CalibrationRefused, calibrate
-from fsglove_sdk.calibration.session import CalibrationSession, StepState
+from fsglove_sdk.calibration.session import CalibrationSession, StepState, bridge_stale
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand_stream import HandTracker
 from fsglove_sdk.metrics import joint_angle_error
+from fsglove_sdk.rotations import quat_angle
 from fsglove_sdk.sim.calibration_user import perform_calibration, subject_betas
 from fsglove_sdk.sim.imu_model import draw_wearing, get_profile
 from fsglove_sdk.sim.motion import MotionSpec, generate_motion
@@ -114,13 +115,39 @@ def test_an_imu_silent_through_the_window_holds_the_hold_back(scene):
     assert "rest" not in session.capture.holds
 
 
-def test_functional_motion_keeps_only_fresh_readings(scene):
-    """Stale slots are NaN in the functional capture (out of step with the neighbours' fresh ones); it still calibrates."""
-    frames = _with_stale(scene.frames, 5, set(range(1, len(scene.frames), 2)))
+def test_functional_motion_bridges_short_stale_runs_and_drops_long_ones(scene):
+    """A stale slot repeats an older reading: short runs are interpolated, long ones are NaN; it still calibrates."""
+    n = len(scene.frames)
+    short = set(range(1, n, 2))  # every other slot of IMU 5: 20 ms between fresh samples
+    long = {i for i in range(n) if i % 40 < 10}  # 100 ms runs of IMU 9
+    frames = _with_stale(_with_stale(scene.frames, 5, short), 9, long)
     capture = _capture(frames)
     stale = np.isnan(capture.functional[..., 0])
-    assert stale[:, 5].mean() == pytest.approx(0.5, abs=0.02) and not stale[:, np.arange(16) != 5].any()
+    assert not stale[1:-1, 5].any() and 0.2 < stale[:, 9].mean() < 0.3  # (an edge slot has no fresh sample beyond it)
+    assert not stale[:, np.setdiff1d(np.arange(16), [5, 9])].any()
     calibrate(capture, scene.model, solve_shape=False)
+    # On the real functional motion (100 Hz, hi229 noise ~0.3°), a bridged slot sits within about a degree
+    # of the sample it stands for, far closer than the repeated older reading a stale slot carries.
+    clean = _capture(scene.frames).functional
+    holed = clean.copy()
+    holed[1::2] = np.nan
+    bridged = bridge_stale(np.arange(len(clean)) * 10_000_000, holed, 40_000_000)
+    err = np.percentile(np.rad2deg(quat_angle(bridged[1:-1:2], clean[1:-1:2])), 95)
+    repeated = np.percentile(np.rad2deg(quat_angle(clean[0:-2:2], clean[1:-1:2])), 95)
+    assert err < 1.0 and err < 0.5 * repeated, (err, repeated)
+
+
+def test_bridge_stale_interpolates_only_inside_short_runs():
+    t = np.arange(12) * 10_000_000
+    angle = 0.3 * np.arange(12)  # constant rate about z: slerp is exact
+    truth = np.stack([np.cos(angle / 2), 0 * angle, 0 * angle, np.sin(angle / 2)], axis=-1)[:, None]
+    q = truth.copy()
+    q[[0, 2, 3, 6, 7, 8, 9, 11], 0] = np.nan  # leading, a 2-slot run, a 4-slot run, trailing
+    out = bridge_stale(t, q, max_gap_ns=30_000_000)
+    np.testing.assert_allclose(out[[1, 2, 3, 4, 5, 10], 0], truth[[1, 2, 3, 4, 5, 10], 0], atol=1e-12)
+    assert np.isnan(out[[0, 6, 7, 8, 9, 11], 0, 0]).all()
+
+
 
 
 def test_functional_motion_with_too_few_complete_frames_says_so(scene):

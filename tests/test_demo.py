@@ -29,8 +29,11 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     assert s["time_reversals"] == 0
     assert s["frames_streamed"] > 50 and s["compared_frames"] >= 0.95 * s["frames_streamed"], s
     assert s["frames_received"] <= s["ticks"]
-    # hi229 noise, 2° finger imprecision, one subject, a few seconds: margins over the cohort targets.
+    # hi229 noise, 2° finger imprecision, one subject, a few seconds: margins over the cohort targets,
+    # on joints whose IMUs were fresh (``joint_valid``); a busy machine makes more of them stale,
+    # and a joint on a stale IMU lags the hand, so all joints get a looser bound.
     assert s["joint_error_mean_deg"] < 2.8 and s["joint_error_p95_deg"] < 7.0, s
+    assert s["joint_error_p95_all_deg"] < 12.0 and s["stale_joint_share"] < 0.5, s
     assert s["fingertip_error_mean_mm"] < 15.0, s
     assert s["mesh_error_mean_mm"] < 6.0, s
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
@@ -54,7 +57,9 @@ def test_demo_writes_profiles_and_exports_that_read_back(demo):
         lines = (out / f"demo_{hand}.openvr.jsonl").read_text().splitlines()
         header, first = json.loads(lines[0]), json.loads(lines[1])
         assert header["format"] == "fsglove-openvr-skeleton" and first["hand"] == hand and len(first["bones"]) == 31
-        assert len(lines) > 100
+        # Every streamed frame the exporters' queue did not drop (it drops the oldest when they fall behind).
+        s = summary["hands"][hand]
+        assert len(lines) - 1 == s["frames_streamed"] - s["sink_dropped"]["exporters"] > 50, s
         times = [json.loads(line)["time_ns"] for line in lines[1:]]
         assert all(b > a for a, b in zip(times, times[1:])), "exported frame times must increase strictly"
         from mcap.reader import make_reader

@@ -33,16 +33,17 @@ def _store_bytes(snapshot: tracemalloc.Snapshot) -> int:
     return sum(stat.size for stat in snapshot.filter_traces(keep).statistics("filename"))
 
 
-def test_retained_store_is_flat_over_three_simulated_minutes():
-    """Three minutes here (tracemalloc is slow); bench_sim_memory.py runs the real command for ten."""
+def test_retained_store_is_flat_over_a_simulated_minute():
+    """A minute here (tracemalloc is slow): 40 s past the warm-up would keep ~12 MB if records leaked.
+    bench_sim_memory.py runs the real command for ten minutes."""
     truth = _truth(10.0)
-    total_ticks = 180 * RATE_HZ
+    total_ticks = 60 * RATE_HZ
     tracemalloc.start()
     try:
-        for i in range(30 * RATE_HZ):  # warm-up: the window fills
+        for i in range(20 * RATE_HZ):  # warm-up: the window fills
             truth.append(_record(i))
         warm = _store_bytes(tracemalloc.take_snapshot())
-        for i in range(30 * RATE_HZ, total_ticks):
+        for i in range(20 * RATE_HZ, total_ticks):
             truth.append(_record(i))
         end = _store_bytes(tracemalloc.take_snapshot())
     finally:

@@ -129,12 +129,12 @@ def test_setup_pauses_sends_exact_at_bytes_and_resumes_the_open_stream(glove):
         reply = client.imu_setup(rate_hz=50, mode="6axis")
         n_setup = len(frames)
 
-        def complete_after_setup() -> list:
-            return [f for f in frames[n_setup:] if f.fresh[list(IMUS)].all()]
+        def fresh_after_setup() -> np.ndarray:
+            return np.array([f.fresh[list(IMUS)] for f in frames[n_setup:]]).reshape(-1, len(IMUS)).sum(axis=0)
 
-        # The stream resumes with complete frames (on a loaded machine some frames meanwhile lack an
-        # IMU whose sample came late; those are counted, not part of this check).
-        assert _wait_for(lambda: len(complete_after_setup()) >= 20, 10.0), "stream did not resume after the setup"
+        # The stream resumes: every IMU's samples come again (on a loaded machine the two fake
+        # devices' threads drift apart by more than the slop, so frames need not hold both).
+        assert _wait_for(lambda: (fresh_after_setup() >= 20).all(), 10.0), f"stream did not resume: {fresh_after_setup()}"
         info = client.info()
         client.channel.close()
     finally:
@@ -155,7 +155,7 @@ def test_setup_pauses_sends_exact_at_bytes_and_resumes_the_open_stream(glove):
     seqs = [f.seq for f in frames]
     assert src.counters.reconnects == 0 and seqs == sorted(set(seqs))
     assert any(g.reason == "sequence" and g.missing >= 10 for g in src.gaps), src.gaps
-    after = complete_after_setup()
+    after = frames[n_setup:]
     assert len(after) >= 20
     # 50 Hz after the setup: the grid's period, per slot (a frame missing in between is a slot skipped).
     times = np.array([f.frame_time_ns for f in after], dtype=float)

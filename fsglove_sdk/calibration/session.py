@@ -6,7 +6,8 @@ user, and collects what the solvers need:
 
 1. three reference holds — rest, x-rotation, y-rotation (DESIGN §6), each held
    ``hold_s`` seconds; a hold that moved is rejected, naming the IMU that moved;
-2. a functional motion (open/close the fist, wiggle each finger) for ``motion_s``;
+2. a functional motion (open/close the fist, wiggle each finger): recorded from the first
+   movement, at least ``motion_s``, until every finger IMU has turned enough;
 3. four thumb-to-finger pinches, each held ``pinch_s``.
 
 A hold only starts once the hand has clearly left the previous hold, so the
@@ -24,7 +25,11 @@ from fsglove_sdk.calibration.so3_mean import robust_mean_quat
 from fsglove_sdk.calibration.stillness import Stillness, StillnessDetector, StillnessThresholds
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, RigidBodyPose
 from fsglove_sdk.hand.model_data import JOINT_NAMES
-from fsglove_sdk.rotations import quat_angle
+from fsglove_sdk.rotations import quat_angle, quat_slerp
+
+
+MOTION_CHECK_NS = 100_000_000
+"""Once ``motion_s`` has passed, the recorded motion is checked this often (frame time), ns."""
 
 
 class StepKind(str, enum.Enum):
@@ -79,8 +84,11 @@ class SessionOptions:
     min_motion_deg: float = 60.0
     """Each finger IMU must turn at least this much over the functional motion."""
     min_complete_frames: int = 64
-    """Frames with every IMU fresh the functional motion must hold (the solver samples 32 of them);
-    on a busy link the step records on, up to three times ``motion_s``, until it has them."""
+    """Complete frames the functional motion must hold (the solver samples 32 of them); on a busy
+    link the step records on until it has them."""
+    bridge_s: float = 0.04
+    """A stale slot between two fresh samples of its IMU at most this far apart is interpolated
+    (slerp by frame time) in the functional capture; longer runs stay NaN."""
     stillness: StillnessThresholds = field(default_factory=StillnessThresholds)
 
 
@@ -114,8 +122,9 @@ class CalibrationCapture:
     Attributes:
         holds: Step name → ``(16, 4)`` robust mean of the hold.
         hold_spread_deg: Step name → ``(16,)`` orientation spread in the hold, degrees.
-        functional: ``(T, 16, 4)`` readings during the functional motion, NaN where an IMU was stale
-            (a stale slot repeats an older reading, out of step with its neighbours').
+        functional: ``(T, 16, 4)`` readings during the functional motion. A stale slot repeats an
+            older reading, out of step with its neighbours': short runs are interpolated from the
+            IMU's fresh samples either side (``SessionOptions.bridge_s``), longer ones are NaN.
         pinches: Finger → ``(16, 4)`` robust mean of the pinch hold.
         tracker: Step name → mean tracker pose during the hold (when a tracker was fed).
         hand / glove_id: From the frames.
@@ -137,6 +146,29 @@ class CalibrationCapture:
         return np.stack([self.holds[n] for n in ("rest", "x_rotation", "y_rotation")])
 
 
+def bridge_stale(times_ns: np.ndarray, quats: np.ndarray, max_gap_ns: int) -> np.ndarray:
+    """``quats`` with NaN runs interpolated where the fresh samples either side are at most ``max_gap_ns`` apart.
+
+    Args:
+        times_ns: ``(T,)`` increasing frame times, ns.
+        quats: ``(T, N, 4)`` w,x,y,z per frame and IMU, NaN where stale.
+        max_gap_ns: Longest span between the two fresh samples a run may be bridged across, ns.
+    """
+    out = quats.copy()
+    missing = np.isnan(quats[..., 0])
+    for k in np.flatnonzero(missing.any(axis=0)):
+        fresh = np.flatnonzero(~missing[:, k])
+        stale = np.flatnonzero(missing[:, k])
+        after = np.searchsorted(fresh, stale)
+        inside = (after > 0) & (after < len(fresh))
+        stale, prev, nxt = stale[inside], fresh[after[inside] - 1], fresh[after[inside]]
+        span = times_ns[nxt] - times_ns[prev]
+        near = span <= max_gap_ns
+        stale, prev, nxt, span = stale[near], prev[near], nxt[near], span[near]
+        out[stale, k] = quat_slerp(quats[prev, k], quats[nxt, k], (times_ns[stale] - times_ns[prev]) / span)
+    return out
+
+
 def _mean_tracker_pose(poses: list[RigidBodyPose]) -> RigidBodyPose | None:
     valid = [p for p in poses if p.valid]
     if not valid:
@@ -156,6 +188,9 @@ class CalibrationSession:
         self.capture = CalibrationCapture()
         self._detector = StillnessDetector(self.options.stillness)
         self._index = 0
+        self.last_rejection = ""
+        """Why the current step's latest attempt was refused ("" if none was): the guidance
+        message moves on to the instruction, this keeps the reason (for a UI or an error)."""
         self._start_step()
 
     @property
@@ -172,6 +207,7 @@ class CalibrationSession:
         self._tracker_window: list[RigidBodyPose] = []
         self._hold_start_ns = 0
         self._left_previous = False
+        self.last_rejection = ""
         self._message = self.current.instruction if not self.complete else "calibration capture complete"
 
     def redo(self, name: str) -> None:
@@ -248,7 +284,7 @@ class CalibrationSession:
             k = still.worst_imu
             why = (f"sent no fresh sample for {self.options.stillness.window_s:g} s" if still.silent[k] else
                    f"moved ({still.gyro_dps[k]:.0f} deg/s, {still.spread_deg[k]:.1f}° spread)")  # fmt: skip
-            self._message = f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) {why}. Hold still for {duration:.1f} s."
+            self._message = self.last_rejection = f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) {why}. Hold still for {duration:.1f} s."
             self._state = StepState.WAITING
             return self._progress(StepState.WAITING, 0.0, still)
         self._window.append(frame)
@@ -283,36 +319,45 @@ class CalibrationSession:
         return means, spreads
 
     def _feed_motion(self, frame: GloveFrame, still: Stillness) -> StepProgress:
+        """Record from the first movement; done once the last ``3 × motion_s`` (at least ``motion_s``)
+        show every finger IMU turning enough, in enough complete frames."""
         if self._state is StepState.WAITING:
             if still.still:
                 self._message = self.current.instruction
                 return self._progress(StepState.WAITING, 0.0, still)
             self._state = StepState.COLLECTING
             self._hold_start_ns = frame.frame_time_ns
+            self._next_check_ns = frame.frame_time_ns + int(self.options.motion_s * 1e9)
             self._message = "Recording the motion — keep moving every finger."
         self._window.append(frame)
-        elapsed = (frame.frame_time_ns - self._hold_start_ns) / 1e9
-        if elapsed < self.options.motion_s:
-            return self._progress(StepState.COLLECTING, elapsed / self.options.motion_s, still)
-        quats = np.stack([np.where(f.fresh[:, None], f.quaternions(), np.nan) for f in self._window])
+        now = frame.frame_time_ns
+        elapsed = (now - self._hold_start_ns) / 1e9
+        if now < self._next_check_ns:
+            return self._progress(StepState.COLLECTING, min(elapsed / self.options.motion_s, 0.99), still)
+        self._next_check_ns = now + MOTION_CHECK_NS
+        # A sliding window: a movement that began before the real one (a twitch, a stall) ages out.
+        horizon = now - int(3 * self.options.motion_s * 1e9)
+        self._window = [f for f in self._window if f.frame_time_ns >= horizon]
+        times = np.array([f.frame_time_ns for f in self._window])
+        quats = bridge_stale(times, np.stack([np.where(f.fresh[:, None], f.quaternions(), np.nan) for f in self._window]),
+                             int(self.options.bridge_s * 1e9))  # fmt: skip
         complete = int((~np.isnan(quats).any(axis=(1, 2))).sum())
-        if complete < self.options.min_complete_frames and elapsed < 3 * self.options.motion_s:
-            return self._progress(StepState.COLLECTING, 0.99, still)
         first = quats[np.argmax(~np.isnan(quats[..., 0]), axis=0), np.arange(NUM_IMUS)]
         with np.errstate(invalid="ignore"):
             turned = np.rad2deg(np.nan_to_num(quat_angle(quats, first[None]), nan=0.0).max(axis=0))
         lazy = [k for k in range(1, NUM_IMUS) if not turned[k] >= self.options.min_motion_deg]
-        if lazy or complete < self.options.min_complete_frames:
-            self._message = (
-                ("Not enough motion from " + ", ".join(f"IMU {k} ({JOINT_NAMES[k]})" for k in lazy) + "; move every finger through its range and try again.")
-                if lazy else f"Only {complete} frames had every IMU fresh (need {self.options.min_complete_frames}): the link is dropping samples; "
-                             "check the IMU health, then move again."
-            )  # fmt: skip
-            self._state = StepState.WAITING
-            self._window = []
-            return self._progress(StepState.WAITING, 0.0, still)
-        self.capture.functional = quats
-        return self._finish_step(still)
+        if lazy:
+            self._message = self.last_rejection = (
+                "Keep moving: not enough motion yet from " + ", ".join(f"IMU {k} ({JOINT_NAMES[k]})" for k in lazy)
+                + "; move every finger through its range.")  # fmt: skip
+        elif complete < self.options.min_complete_frames:
+            self._message = self.last_rejection = (
+                f"Keep moving: only {complete} frames had every IMU fresh (need {self.options.min_complete_frames}); "
+                "the link is dropping samples, check the IMU health.")  # fmt: skip
+        else:
+            self.capture.functional = quats
+            return self._finish_step(still)
+        return self._progress(StepState.COLLECTING, 0.99, still)
 
     def _finish_step(self, still: Stillness) -> StepProgress:
         done = self.current
