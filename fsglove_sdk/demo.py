@@ -370,8 +370,8 @@ class _HandRun:
             for frame in frames:
                 calib_frames.append(frame)
                 progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, hold_s=TRACKER_HOLD_S))
-                if (progress.step.name, progress.state) != shown:  # the UI needs changes, not every frame
-                    shown = (progress.step.name, progress.state)
+                if (progress.step.name, progress.state, session.last_rejection) != shown:  # changes, not every frame
+                    shown = (progress.step.name, progress.state, session.last_rejection)
                     self.emit("progress", (self.hand, progress))
                 if session.complete:
                     break

@@ -97,22 +97,25 @@ def _with_stale(frames, imu, indices, gyro=None):
     return out
 
 
-def test_a_stale_sample_from_a_movement_does_not_reject_a_hold(scene):
-    """A stale slot repeats an older sample (here one still showing the movement into the hold): not judged."""
-    frames = _with_stale(scene.frames[:290], 8, range(200, 210), gyro=[0.0, 0.0, 80.0])
+def test_a_hold_does_not_start_while_an_imu_is_silent(scene):
+    frames = _with_stale(scene.frames[:260], 8, range(100, 260))
     session = CalibrationSession()
-    messages = [session.feed(f) for f in frames]
-    assert not [m for m in messages[200:212] if "rejected" in m.message]
-    assert "rest" in session.capture.holds
-
-
-def test_an_imu_silent_through_the_window_holds_the_hold_back(scene):
-    frames = _with_stale(scene.frames[:260], 8, range(200, 260))
-    session = CalibrationSession()
-    messages = [session.feed(f) for f in frames]
-    rejected = [m for m in messages[200:260] if "rejected" in m.message]
-    assert rejected and "IMU 8 (little2) sent no fresh sample for 0.3 s" in rejected[0].message
+    messages = [session.feed(f).message for f in frames]
+    assert any("Waiting for IMU 8 (little2): no fresh sample for 0.3 s" in m for m in messages[130:])
     assert "rest" not in session.capture.holds
+
+
+def test_a_stall_during_a_hold_neither_rejects_nor_corrupts_it(scene):
+    """Silence is no evidence of movement: the hold goes on, and its mean uses the fresh samples only."""
+    clean = CalibrationSession()
+    for f in scene.frames[:300]:
+        clean.feed(f)
+    frames = _with_stale(scene.frames[:300], 8, range(200, 240), gyro=[0.0, 0.0, 80.0])
+    session = CalibrationSession()
+    messages = [session.feed(f).message for f in frames]
+    assert not [m for m in messages[200:240] if "rejected" in m]
+    assert "rest" in session.capture.holds
+    assert np.rad2deg(quat_angle(session.capture.holds["rest"][8], clean.capture.holds["rest"][8])) < 0.5
 
 
 def test_functional_motion_bridges_short_stale_runs_and_drops_long_ones(scene):

@@ -273,26 +273,31 @@ class CalibrationSession:
             self._message = step.instruction
             return self._progress(StepState.WAITING, 0.0, still)
         if self._state is StepState.WAITING:
-            if still.still:
+            # A hold starts on evidence: still, and every IMU that sends data heard from in the window.
+            if still.still and not still.silent.any():
                 self._state = StepState.HOLDING
                 self._hold_start_ns = frame.frame_time_ns
                 self._window = []
                 self._tracker_window = []
                 self._message = "Holding — keep still."
+            elif still.still:
+                k = int(np.argmax(still.silent))
+                self._message = f"Waiting for IMU {k} ({JOINT_NAMES[k]}): no fresh sample for {self.options.stillness.window_s:g} s."
             return self._progress(self._state, 0.0, still)
-        if not still.still:
+        if not still.still:  # a silent IMU is no evidence of movement: the hold goes on
             k = still.worst_imu
-            why = (f"sent no fresh sample for {self.options.stillness.window_s:g} s" if still.silent[k] else
-                   f"moved ({still.gyro_dps[k]:.0f} deg/s, {still.spread_deg[k]:.1f}° spread)")  # fmt: skip
-            self._message = self.last_rejection = f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) {why}. Hold still for {duration:.1f} s."
+            self._message = self.last_rejection = (
+                f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) moved ({still.gyro_dps[k]:.0f} deg/s, "
+                f"{still.spread_deg[k]:.1f}° spread). Hold still for {duration:.1f} s.")  # fmt: skip
             self._state = StepState.WAITING
             return self._progress(StepState.WAITING, 0.0, still)
         self._window.append(frame)
         if tracker_pose is not None:
             self._tracker_window.append(tracker_pose)
         elapsed = (frame.frame_time_ns - self._hold_start_ns) / 1e9
-        if elapsed < duration:
-            return self._progress(StepState.HOLDING, elapsed / duration, still)
+        unheard = self._detector.has_data & ~np.any([f.fresh for f in self._window], axis=0)
+        if elapsed < duration or unheard.any():
+            return self._progress(StepState.HOLDING, min(elapsed / duration, 0.99 if unheard.any() else 1.0), still)
         means, spreads = self._robust_hold(self._window)
         if step.kind is StepKind.PINCH:
             self.capture.pinches[step.finger] = means

@@ -6,8 +6,8 @@ stillness is known before any calibration exists.
 
 Only fresh samples are judged: a stale slot repeats an older sample (its gyro from
 whenever that was), which says nothing about the window. An IMU that has sent data but
-nothing fresh within the window cannot be judged, so the window is not still; an IMU that
-never sent anything (a dead one) does not block stillness.
+nothing fresh within the window is reported ``silent``: no evidence either way, which the
+session treats as "wait" (a hold neither starts nor is rejected on it).
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ class Stillness:
     """Stillness of the latest window.
 
     Attributes:
-        still: True when every IMU is within the thresholds and none that has data went silent.
+        still: True when every IMU's fresh samples are within the thresholds.
         score: 0 (moving fast) .. 1 (perfectly still): a meter for a UI.
-        worst_imu: The IMU furthest beyond (or closest to) its limits; a silent one first.
+        worst_imu: The IMU furthest beyond (or closest to) its limits.
         gyro_dps: ``(16,)`` peak angular rate per IMU over the window's fresh samples, deg/s.
         spread_deg: ``(16,)`` orientation spread per IMU over the window's fresh samples, degrees.
         silent: ``(16,)`` bool, IMUs that have sent data but no fresh sample within the window.
@@ -68,6 +68,11 @@ class StillnessDetector:
     def reset(self) -> None:
         self._frames.clear()
 
+    @property
+    def has_data(self) -> np.ndarray:
+        """``(16,)`` bool, IMUs that have sent a fresh sample since the detector was made."""
+        return self._has_data.copy()
+
     def update(self, frame: GloveFrame) -> Stillness:
         """Add a frame and rate the window's fresh samples."""
         fresh = np.array([bool(f) and s is not None for f, s in zip(frame.fresh, frame.samples)])
@@ -88,11 +93,10 @@ class StillnessDetector:
         peak_gyro = np.nan_to_num(g, nan=0.0).max(axis=0)
         t = self.thresholds
         ratio = np.maximum(peak_gyro / t.gyro_dps, spread / t.spread_deg)
-        worst = int(np.argmax(silent)) if silent.any() else int(np.argmax(ratio))
         return Stillness(
-            still=bool(ratio.max() <= 1.0 and not silent.any()),
-            score=float(np.clip(1.5 - 0.5 * ratio.max(), 0.0, 1.0)) * float(not silent.any()),
-            worst_imu=worst,
+            still=bool(ratio.max() <= 1.0),
+            score=float(np.clip(1.5 - 0.5 * ratio.max(), 0.0, 1.0)),
+            worst_imu=int(np.argmax(ratio)),
             gyro_dps=peak_gyro,
             spread_deg=spread,
             silent=silent,
