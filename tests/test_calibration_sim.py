@@ -1,6 +1,7 @@
 """DiffHCal end to end on simulated users: accuracy against ground truth and every refusal path."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -116,6 +117,22 @@ def test_a_stall_during_a_hold_neither_rejects_nor_corrupts_it(scene):
     assert not [m for m in messages[200:240] if "rejected" in m]
     assert "rest" in session.capture.holds
     assert np.rad2deg(quat_angle(session.capture.holds["rest"][8], clean.capture.holds["rest"][8])) < 0.5
+
+
+def test_a_hand_that_moved_during_a_stall_is_rejected(scene):
+    """No stillness window sees a move hidden by a stall; the hold's drift from its first sample does."""
+    from fsglove_sdk.rotations import axis_angle_to_quat, quat_multiply
+
+    turn = axis_angle_to_quat(np.array([0.0, 0.0, np.deg2rad(15.0)]))
+    frames = _with_stale(scene.frames[:300], 8, range(200, 240))
+    for i in range(240, 300):
+        samples = list(frames[i].samples)
+        samples[8] = dataclasses.replace(samples[8], quat=quat_multiply(turn, np.asarray(samples[8].quat)))
+        frames[i] = dataclasses.replace(frames[i], samples=samples)
+    session = CalibrationSession()
+    messages = [session.feed(f).message for f in frames]
+    rejected = [m for m in messages[240:] if "rejected" in m]
+    assert rejected and re.search(r"IMU 8 \(little2\) moved \(1[45]\.\d° since the hold began\)", rejected[0]), rejected[:1]
 
 
 def test_functional_motion_bridges_short_stale_runs_and_drops_long_ones(scene):

@@ -80,6 +80,9 @@ class SessionOptions:
     pinch_s: float = 0.6
     motion_s: float = 4.0
     min_hold_change_deg: float = 40.0
+    hold_drift_deg: float = 6.0
+    """Largest turn of any IMU from its first fresh sample in a hold: catches a hand that moved
+    while its samples were stalled, which no stillness window sees."""
     """A new reference hold must be at least this far (dorsum) from the previous one."""
     min_motion_deg: float = 60.0
     """Each finger IMU must turn at least this much over the functional motion."""
@@ -273,22 +276,27 @@ class CalibrationSession:
             self._message = step.instruction
             return self._progress(StepState.WAITING, 0.0, still)
         if self._state is StepState.WAITING:
-            # A hold starts on evidence: still, and every IMU that sends data heard from in the window.
-            if still.still and not still.silent.any():
+            # A hold starts on evidence: a full window, still, and every IMU that sends data heard from in it.
+            if still.judged and still.still and not still.silent.any():
                 self._state = StepState.HOLDING
                 self._hold_start_ns = frame.frame_time_ns
                 self._window = []
                 self._tracker_window = []
+                self._hold_ref = np.full((NUM_IMUS, 4), np.nan)
                 self._message = "Holding — keep still."
-            elif still.still:
+            elif still.judged and still.still:
                 k = int(np.argmax(still.silent))
                 self._message = f"Waiting for IMU {k} ({JOINT_NAMES[k]}): no fresh sample for {self.options.stillness.window_s:g} s."
             return self._progress(self._state, 0.0, still)
-        if not still.still:  # a silent IMU is no evidence of movement: the hold goes on
-            k = still.worst_imu
-            self._message = self.last_rejection = (
-                f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) moved ({still.gyro_dps[k]:.0f} deg/s, "
-                f"{still.spread_deg[k]:.1f}° spread). Hold still for {duration:.1f} s.")  # fmt: skip
+        quats = np.where(frame.fresh[:, None], frame.quaternions(), np.nan)
+        self._hold_ref = np.where(np.isnan(self._hold_ref), quats, self._hold_ref)
+        with np.errstate(invalid="ignore"):
+            drift = np.nan_to_num(np.rad2deg(quat_angle(quats, self._hold_ref)), nan=0.0)
+        if not still.still or drift.max() > self.options.hold_drift_deg:  # a silent IMU is no evidence: the hold goes on
+            k = still.worst_imu if not still.still else int(np.argmax(drift))
+            how = (f"{still.gyro_dps[k]:.0f} deg/s, {still.spread_deg[k]:.1f}° spread" if not still.still
+                   else f"{drift[k]:.1f}° since the hold began")  # fmt: skip
+            self._message = self.last_rejection = f"Hold rejected: IMU {k} ({JOINT_NAMES[k]}) moved ({how}). Hold still for {duration:.1f} s."
             self._state = StepState.WAITING
             return self._progress(StepState.WAITING, 0.0, still)
         self._window.append(frame)

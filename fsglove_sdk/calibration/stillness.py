@@ -6,8 +6,9 @@ stillness is known before any calibration exists.
 
 Only fresh samples are judged: a stale slot repeats an older sample (its gyro from
 whenever that was), which says nothing about the window. An IMU that has sent data but
-nothing fresh within the window is reported ``silent``: no evidence either way, which the
-session treats as "wait" (a hold neither starts nor is rejected on it).
+too little fresh within the window (samples spanning less than half of it) is reported
+``silent``: no evidence either way, which the session treats as "wait" (a hold neither
+starts nor is rejected on it).
 """
 
 from __future__ import annotations
@@ -46,7 +47,10 @@ class Stillness:
         worst_imu: The IMU furthest beyond (or closest to) its limits.
         gyro_dps: ``(16,)`` peak angular rate per IMU over the window's fresh samples, deg/s.
         spread_deg: ``(16,)`` orientation spread per IMU over the window's fresh samples, degrees.
-        silent: ``(16,)`` bool, IMUs that have sent data but no fresh sample within the window.
+        silent: ``(16,)`` bool, IMUs that have sent data but whose fresh samples in the window
+            span less than half of it (none at all, or only a stall's last few).
+        judged: The window's frames span at least half of it (not so after a reset or a stall):
+            only then can ``still`` and ``silent`` start a hold.
     """
 
     still: bool
@@ -55,6 +59,7 @@ class Stillness:
     gyro_dps: np.ndarray
     spread_deg: np.ndarray
     silent: np.ndarray
+    judged: bool
 
 
 class StillnessDetector:
@@ -86,13 +91,17 @@ class StillnessDetector:
         q = np.stack([f[1] for f in self._frames])
         g = np.stack([f[2] for f in self._frames])
         seen = ~np.isnan(g)
-        silent = self._has_data & ~seen.any(axis=0)
+        # Evidence needs fresh samples across at least half the window: after a stall, one or two
+        # samples say nothing about whether the hand held still.
+        t = np.array([f[0] for f in self._frames])[:, None]
+        span = np.where(seen, t, -1).max(axis=0) - np.where(seen, t, np.iinfo(np.int64).max).min(axis=0)
+        silent = self._has_data & ~(seen.any(axis=0) & (span >= int(0.5 * self.thresholds.window_s * 1e9)))
         # Spread about each IMU's newest fresh orientation in the window.
         newest = q[np.where(seen.any(axis=0), seen.shape[0] - 1 - np.argmax(seen[::-1], axis=0), 0), np.arange(q.shape[1])]
         spread = np.rad2deg(np.nan_to_num(quat_angle(q, newest[None]), nan=0.0).max(axis=0))
         peak_gyro = np.nan_to_num(g, nan=0.0).max(axis=0)
-        t = self.thresholds
-        ratio = np.maximum(peak_gyro / t.gyro_dps, spread / t.spread_deg)
+        limits = self.thresholds
+        ratio = np.maximum(peak_gyro / limits.gyro_dps, spread / limits.spread_deg)
         return Stillness(
             still=bool(ratio.max() <= 1.0),
             score=float(np.clip(1.5 - 0.5 * ratio.max(), 0.0, 1.0)),
@@ -100,5 +109,6 @@ class StillnessDetector:
             gyro_dps=peak_gyro,
             spread_deg=spread,
             silent=silent,
+            judged=bool(t[-1, 0] - t[0, 0] >= int(0.5 * self.thresholds.window_s * 1e9)),
         )
 

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                 break
     if not session.complete:
         raise CommandFailed(f"calibration not finished after {args.timeout:g} s: stopped at step {session.current.name!r} "
-                            f"({session.current.instruction}); last: {last_message or 'no frame arrived'}")  # fmt: skip
+                            f"({session.current.instruction}); last: {session.last_rejection or last_message or 'no frame arrived'}")  # fmt: skip
     try:
         model = load_hand_model(hand, mano_dir=args.mano_dir)
         result = calibrate(session.capture, model, measurements=measurements, user=args.user, solve_shape=not args.no_shape)
