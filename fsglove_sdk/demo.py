@@ -35,7 +35,7 @@ import numpy as np
 from fsglove_sdk.calibration.calibrate import CalibrationResult, calibrate
 from fsglove_sdk.calibration.online import OnlineRefiner
 from fsglove_sdk.calibration.profile import load_profile, save_profile
-from fsglove_sdk.calibration.session import CalibrationSession
+from fsglove_sdk.calibration.session import CalibrationSession, StepKind, StepState
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.frame_queue import SourceIdleError
 from fsglove_sdk.hand.anatomy import model_joint_frames
@@ -57,6 +57,9 @@ from fsglove_sdk.transport.client_source import GrpcGloveSource
 
 TRACKER_HOLD_S = 0.02
 """A glove frame up to this much newer than the newest tracker pose gets that pose (the tracker lags a few ms)."""
+
+CAPTURE_TRACKER_WAIT_S = 0.05
+"""How long the calibration capture waits for the tracker pose at a glove frame's time."""
 
 START_S = 60.0
 """Deadline for a hand's process to start its server and client and see every port open."""
@@ -284,8 +287,10 @@ def _hand_local(pose: np.ndarray) -> np.ndarray:
 class _HandRun:
     """One hand's pipeline: glove → serve → client → calibration → live pipeline → scoring."""
 
-    def __init__(self, hand: HandSide, seed: int, stream_s: float, out_dir: Path, emit: Callable[[str, object], None]) -> None:
+    def __init__(self, hand: HandSide, seed: int, stream_s: float, out_dir: Path, emit: Callable[[str, object], None],
+                 max_input_age_s: float = MAX_INPUT_AGE_S) -> None:  # fmt: skip
         self.hand = hand
+        self.max_input_age_s = max_input_age_s
         self.emit = emit
         self.out_dir = out_dir
         self.model = load_hand_model(hand)
@@ -295,9 +300,12 @@ class _HandRun:
         self.calibration_s = len(performance.motion) / 100.0
         self.session_s = len(self.motion) / 100.0
         self.report.stream_ticks = len(self.motion) - len(performance.motion)
-        # The simulated user waits, hand still, for the solve before using the hand (the app says when):
-        # however long a busy machine takes to solve, the streamed part of the session is all there.
-        self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion, wait_at=len(performance.motion))
+        # The simulated user does what the app says, as a real one would: holds each pose until the
+        # session has captured it (a refused hold is held again), and waits, hand still, for the
+        # solve before using the hand. However busy the machine, no step is missed and the
+        # streamed part of the session is all there.
+        holds = [end for name, (_, end) in performance.spans.items() if name != "functional"]
+        self.glove = SimulatedGlove(hand=hand, seed=seed, motion=self.motion, wait_at=[*holds, len(performance.motion)])
         self.true_hand = FastHand(self.model, self.betas)
         # The tracker's world and its mount on the hand: what the calibration must find.
         self.model_R_trackerworld = axis_angle_to_matrix(np.array([0.0, 0.7 if hand is HandSide.RIGHT else -0.5, 0.1]))
@@ -366,10 +374,17 @@ class _HandRun:
         deadline = time.monotonic() + limit
         shown = None
         progress = None
+        captured = []
         try:
             for frame in frames:
                 calib_frames.append(frame)
-                progress = session.feed(frame, self._aligner.pose_at(frame.frame_time_ns, hold_s=TRACKER_HOLD_S))
+                # Not live: the capture may wait a little for a tracker that lags a busy machine.
+                pose = self._aligner.pose_at(frame.frame_time_ns, timeout_s=CAPTURE_TRACKER_WAIT_S, hold_s=TRACKER_HOLD_S)
+                progress = session.feed(frame, pose)
+                if progress.state is StepState.DONE:
+                    captured.append(f"{progress.step.name} at {(frame.frame_time_ns - calib_frames[0].frame_time_ns) / 1e9:.1f} s")
+                    if progress.step.kind is not StepKind.MOTION:
+                        self.glove.go_on()
                 if (progress.step.name, progress.state, session.last_rejection) != shown:  # changes, not every frame
                     shown = (progress.step.name, progress.state, session.last_rejection)
                     self.emit("progress", (self.hand, progress))
@@ -377,7 +392,8 @@ class _HandRun:
                     break
                 if time.monotonic() > deadline:
                     why = session.last_rejection or progress.message or progress.state.value
-                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s ({why})")
+                    raise self._fail("calibration capture", f"step {session.current.name} not done within {limit:.0f} s ({why}); "
+                                                            f"captured: {', '.join(captured) or 'nothing'}; the user is {self._user_at()}")  # fmt: skip
         except SourceIdleError as exc:
             raise self._fail("calibration capture", f"the stream went silent during step {session.current.name} ({exc})") from None
         if not session.complete:
@@ -391,6 +407,15 @@ class _HandRun:
         profile_path = save_profile(result.profile, self.out_dir / f"profile_{self.hand.value}.json")
         self.report.calibration, self.report.profile_path = result, profile_path
         return result, calib_frames
+
+    def _user_at(self) -> str:
+        """Where the simulated user's script is now (for an error message)."""
+        last = self.glove.ground_truth.last()
+        if last is None:
+            return "not started"
+        index = self.glove.motion_index(int(last.frame_index))
+        step = next((name for name, (a, b) in self.spans.items() if a <= index < b), "between steps")
+        return f"at motion sample {index} ({step}, {self.glove.waited_ticks} ticks waited)"
 
     def _align_tracker(self, calib_frames: list) -> None:
         gt, gs = dorsal_angular_speed(calib_frames)
@@ -419,7 +444,7 @@ class _HandRun:
             [exports, scoring],
             stop=self._session_over,
             deadline_s=self.session_s - self.calibration_s + PHASE_MARGIN_S,
-            max_age_s=MAX_INPUT_AGE_S,
+            max_age_s=self.max_input_age_s,
         )  # fmt: skip
         live = pipeline.run(frames)
         if live.ended_by == "idle" and not self.glove.finished:
@@ -602,13 +627,14 @@ def _interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
-def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue") -> None:
+def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue",
+                  max_input_age_s: float) -> None:  # fmt: skip
     """One hand end to end in this (child) process; events, then the report or the error, go to ``events``."""
     # SIGTERM (the parent giving up) unwinds like Ctrl-C, so exports are finalised on the way out.
     signal.signal(signal.SIGTERM, _interrupt)
     side = HandSide.parse(hand)
     try:
-        run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)))
+        run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)), max_input_age_s)
         try:
             run.start()
             run.run()
@@ -632,10 +658,13 @@ def run_demo(
     stream_s: float = 20.0,
     hands: tuple[str, ...] = ("right", "left"),
     on_event: Callable[[str, object], None] | None = None,
+    max_input_age_s: float = MAX_INPUT_AGE_S,
 ) -> DemoReport:
     """Run each hand end to end in its own process (in parallel) and measure it against ground truth.
 
     ``on_event(kind, payload)`` receives ``("stage", str)`` and ``("progress", (hand, StepProgress))``.
+    ``max_input_age_s``: the live pipeline's skip age (``MAX_INPUT_AGE_S``); larger keeps more
+    frames on a busy machine, at their latency (an accuracy check that is not about real time).
     Raises ``DemoError`` naming the hand and the phase when one fails or misses its deadline.
     """
     if not stream_s > 0:
@@ -649,7 +678,7 @@ def run_demo(
     ctx = multiprocessing.get_context("spawn")
     events = ctx.Queue()
     procs = {
-        hand: ctx.Process(target=_hand_process, args=(hand, seed + i, stream_s, out_dir, events), name=f"fsglove-demo-{hand}")
+        hand: ctx.Process(target=_hand_process, args=(hand, seed + i, stream_s, out_dir, events, max_input_age_s), name=f"fsglove-demo-{hand}")
         for i, hand in enumerate(sides)
     }
     # Generous: the session's own length (calibration ≈ 40 s + stream), start-up and pictures.

@@ -27,6 +27,7 @@ class Scene:
     frames: list
     free_frames: list
     free_pose: np.ndarray
+    spans: dict
 
 
 def _scene(hand, seed):
@@ -38,7 +39,7 @@ def _scene(hand, seed):
     frames, _ = glove_frames_from_motion(performance.motion, wearing, "hi229", rng, dynamics)
     free = generate_motion(MotionSpec(duration_s=8.0), rng, hand, frames=model_joint_frames(model))
     free_frames, _ = glove_frames_from_motion(free, wearing, "hi229", rng, dynamics, t0_ns=int(performance.motion.times_ns[-1]) + 10_000_000)
-    return Scene(model, wearing, frames, free_frames, free.pose)
+    return Scene(model, wearing, frames, free_frames, free.pose, performance.spans)
 
 
 @pytest.fixture(scope="module", params=["right", "left"])
@@ -133,6 +134,18 @@ def test_a_hand_that_moved_during_a_stall_is_rejected(scene):
     messages = [session.feed(f).message for f in frames]
     rejected = [m for m in messages[240:] if "rejected" in m]
     assert rejected and re.search(r"IMU 8 \(little2\) moved \(1[45]\.\d° since the hold began\)", rejected[0]), rejected[:1]
+
+
+def test_pinches_are_found_when_the_moves_between_them_fell_in_stalls(scene):
+    """The session never sees the hand move from one pinch to the next: the changed pose tells it."""
+    fingers = ("index", "middle", "ring", "little")
+    moves = set()
+    for a, b in zip(fingers, fingers[1:]):
+        moves |= set(range(scene.spans[f"pinch_{a}"][1] - 20, scene.spans[f"pinch_{b}"][0] + 20))
+    capture = _capture([f for i, f in enumerate(scene.frames) if i not in moves])
+    clean = _capture(scene.frames)
+    for finger in fingers:
+        assert np.rad2deg(quat_angle(capture.pinches[finger], clean.pinches[finger])).max() < 2.0, finger
 
 
 def test_functional_motion_bridges_short_stale_runs_and_drops_long_ones(scene):

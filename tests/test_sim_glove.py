@@ -169,7 +169,7 @@ def test_a_waiting_user_holds_the_pose_and_goes_on_with_the_motion():
     bent = np.zeros((16, 3))
     bent[2:4, 2] = 0.8
     motion = join([static_pose(np.zeros((16, 3)), 0.3, 100.0), static_pose(bent, 0.3, 100.0)], 100.0)
-    glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=30).start()
+    glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=[30]).start()
     try:
         deadline = time.monotonic() + 30.0
         while len(glove.ground_truth) < 60 and time.monotonic() < deadline:
@@ -189,7 +189,26 @@ def test_a_waiting_user_holds_the_pose_and_goes_on_with_the_motion():
 
 
 def test_wait_needs_a_motion_that_long():
-    with pytest.raises(ValueError, match="wait_at=5"):
-        SimulatedGlove(wait_at=5)
-    with pytest.raises(ValueError, match="wait_at=99"):
-        SimulatedGlove(motion=static_pose(np.zeros((16, 3)), 0.5, 100.0), wait_at=99)
+    with pytest.raises(ValueError, match=r"wait_at=\[5\]"):
+        SimulatedGlove(wait_at=[5])
+    with pytest.raises(ValueError, match=r"wait_at=\[10, 99\]"):
+        SimulatedGlove(motion=static_pose(np.zeros((16, 3)), 0.5, 100.0), wait_at=[99, 10])
+
+
+def test_a_wait_released_before_it_is_reached_is_not_waited_at():
+    motion = static_pose(np.zeros((16, 3)), 0.6, 100.0)
+    glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=[20, 40])
+    glove.go_on()  # the app captured the first hold before the user got to its end
+    glove.start()
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(glove.ground_truth) < 70 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(glove.ground_truth) >= 70, "the glove streams while the user waits at the second"
+        glove.go_on()
+        assert glove.wait(30.0)
+    finally:
+        glove.stop()
+    played = [glove.motion_index(t) for t in range(len(glove.ground_truth))]
+    assert played[:40] == list(range(40)) and set(played[40:40 + glove.waited_ticks]) == {39}
+    assert played[40 + glove.waited_ticks:] == list(range(40, 60))

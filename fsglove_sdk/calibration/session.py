@@ -80,6 +80,9 @@ class SessionOptions:
     pinch_s: float = 0.6
     motion_s: float = 4.0
     min_hold_change_deg: float = 40.0
+    min_pinch_change_deg: float = 15.0
+    """A pinch hold needs the hand to have left the previous pinch: a movement seen, or some IMU
+    this far from its orientation in that pinch."""
     hold_drift_deg: float = 6.0
     """Largest turn of any IMU from its first fresh sample in a hold: catches a hand that moved
     while its samples were stalled, which no stillness window sees."""
@@ -243,14 +246,19 @@ class CalibrationSession:
             return True
         previous = self._previous_hold()
         step = self.current
-        if previous is None:
+        if previous is None or (self._index > 0 and self.steps[self._index - 1].kind is StepKind.MOTION):
+            # Nothing to leave, or the functional motion just moved the whole hand.
             self._left_previous = True
         elif step.kind is StepKind.HOLD:
             dorsum = frame.quaternions()[0]
             self._left_previous = bool(np.rad2deg(quat_angle(dorsum, previous[0])) >= self.options.min_hold_change_deg)
         else:
-            # A pinch follows the motion or another pinch: any clear movement counts.
-            self._left_previous = bool(still.gyro_dps.max() > 4 * self.options.stillness.gyro_dps)
+            # A pinch follows another pinch: a clear movement, or a pose clearly changed (the move
+            # may have fallen in a stall the session never saw).
+            with np.errstate(invalid="ignore"):
+                turned = np.nan_to_num(np.rad2deg(quat_angle(np.where(frame.fresh[:, None], frame.quaternions(), np.nan), previous)), nan=0.0)
+            self._left_previous = bool(still.gyro_dps.max() > 4 * self.options.stillness.gyro_dps
+                                       or turned.max() >= self.options.min_pinch_change_deg)  # fmt: skip
         return self._left_previous
 
     def feed(self, frame: GloveFrame, tracker_pose: RigidBodyPose | None = None) -> StepProgress:

@@ -26,6 +26,7 @@ import queue
 import subprocess
 import threading
 import tty
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -119,9 +120,10 @@ class SimulatedGlove:
         profile: Noise profile name or ``NoiseProfile``.
         duration_s: Stop after this long; ``None`` runs until ``stop()``.
         motion: A ground-truth motion to play (its length bounds the run); random if ``None``.
-        wait_at: Sample of ``motion`` at which the simulated user waits, holding the previous
-            sample's pose while the glove keeps streaming, until ``go_on()`` (as a user waits for
-            the app to finish a calibration); ``None``: no wait.
+        wait_at: Samples of ``motion`` at which the simulated user waits, holding the previous
+            sample's pose while the glove keeps streaming, until ``go_on()`` releases that wait
+            (as a user holds a pose until the app says it is captured, or waits for a solve).
+            Releases count in order: a wait released before it is reached is not waited at.
         motion_spec: Segment mix and rate bounds for random motion.
         glove_id: Id written to the config; ``sim-<hand>-<seed>`` if ``None``.
     """
@@ -136,14 +138,15 @@ class SimulatedGlove:
         motion: Motion | None = None,
         motion_spec: MotionSpec | None = None,
         glove_id: str | None = None,
-        wait_at: int | None = None,
+        wait_at: Sequence[int] = (),
     ) -> None:
         if rate_hz <= 0:
             raise ValueError(f"SimulatedGlove: rate_hz must be > 0, got {rate_hz}")
         if duration_s is not None and duration_s <= 0:
             raise ValueError(f"SimulatedGlove: duration_s must be > 0, got {duration_s}")
-        if wait_at is not None and (motion is None or not 0 < wait_at <= len(motion)):
-            raise ValueError(f"SimulatedGlove: wait_at={wait_at} needs a motion with more samples than that")
+        waits = tuple(sorted(int(w) for w in wait_at))
+        if waits and (motion is None or not 0 < waits[0] <= waits[-1] <= len(motion)):
+            raise ValueError(f"SimulatedGlove: wait_at={list(waits)} needs a motion with more samples than that")
         self.hand = HandSide.parse(hand)
         self.rate_hz = int(rate_hz)
         self.seed = int(seed)
@@ -165,11 +168,13 @@ class SimulatedGlove:
             total = len(motion) if total is None else min(total, len(motion))
         self.total_frames = total
         """Motion samples the run will play (plus the ticks of any wait), ``None`` for an endless run."""
-        self._wait_at = wait_at
-        self._go_on = threading.Event()
+        self._waits = waits
+        self._next_wait = 0
+        self._released = 0
         self._played = 0
+        self._tick_motion: list[int] = []
         self.waited_ticks = 0
-        """Ticks the simulated user spent waiting at ``wait_at`` (final once the run has gone on)."""
+        """Ticks the simulated user spent waiting so far."""
         self.ground_truth = GroundTruth(self.wearing, self.hand, self.rate_hz, self.port_imus)
         self._produced = 0
         self._last_angles: np.ndarray | None = None
@@ -205,17 +210,23 @@ class SimulatedGlove:
         return self._finished.is_set()
 
     def go_on(self) -> None:
-        """End the wait at ``wait_at``: the simulated user moves on with the motion."""
-        self._go_on.set()
+        """Release the next wait of ``wait_at``: the simulated user moves on with the motion there."""
+        self._released += 1
+
+    def _pending_wait(self) -> int | None:
+        """The next wait not yet passed or released (a motion sample), None when none is left."""
+        while self._next_wait < len(self._waits) and (
+                self._waits[self._next_wait] < self._played
+                or (self._waits[self._next_wait] == self._played and self._released > self._next_wait)):  # fmt: skip
+            self._next_wait += 1
+        return self._waits[self._next_wait] if self._next_wait < len(self._waits) else None
 
     def _waiting(self) -> bool:
-        return self._played == self._wait_at and not self._go_on.is_set()
+        return self._pending_wait() == self._played
 
     def motion_index(self, tick: int) -> int:
-        """The ``motion`` sample a tick played (a tick of the wait played the sample before ``wait_at``)."""
-        if self._wait_at is None or tick < self._wait_at:
-            return tick
-        return max(self._wait_at - 1, tick - self.waited_ticks)
+        """The ``motion`` sample a tick played (a waiting tick plays the sample before its wait)."""
+        return self._tick_motion[tick] if self._tick_motion and tick < len(self._tick_motion) else tick
 
     def _next_motion(self, n: int) -> Motion:
         if self._motion is not None:
@@ -223,10 +234,13 @@ class SimulatedGlove:
                 last = self._motion.slice(self._played - 1, self._played)
                 still = np.zeros((n, *last.angle_rates.shape[1:]))
                 self.waited_ticks += n
+                self._tick_motion += [self._played - 1] * n
                 return Motion(np.repeat(last.times_ns, n), np.repeat(last.angles, n, axis=0), still,
                               np.repeat(last.pose, n, axis=0), np.repeat(last.wrist_position, n, axis=0),
                               np.zeros((n, 3)), np.repeat(last.segment, n), last.hand)  # fmt: skip
             motion = self._motion.slice(self._played, self._played + n)
+            if self._waits:
+                self._tick_motion += range(self._played, self._played + len(motion))
             self._played += len(motion)
             return motion
         spec = replace(self._spec, duration_s=n / self.rate_hz)
@@ -241,8 +255,9 @@ class SimulatedGlove:
             n = WAIT_CHUNK_TICKS
         else:
             n = round(CHUNK_S * self.rate_hz)
-            if self._wait_at is not None and self._played < self._wait_at:
-                n = min(n, self._wait_at - self._played)
+            wait = self._pending_wait()
+            if wait is not None:
+                n = min(n, wait - self._played)
             if self.total_frames is not None:
                 n = min(n, self.total_frames - (self._played if self._motion is not None else self._produced))
         if n <= 0:
@@ -299,7 +314,7 @@ class SimulatedGlove:
         self.open()
         first = self._produce()
         whole = self.total_frames is not None and self.total_frames <= PRECOMPUTE_S * self.rate_hz
-        # A wait's length is up to ``go_on``: the run is computed up to the wait, and on from there as it streams.
+        # A wait's length is up to ``go_on``: the run is computed up to the first wait, and on from there as it streams.
         while whole and not self._waiting() and (ticks := self._produce()):
             first += ticks
         if whole and not self._waiting():
@@ -437,9 +452,9 @@ class SimulatedGlove:
         Host times are the simulated schedule (tick ``k`` at ``k`` periods, ns). The files
         are raw serial byte streams for codec and driver replay tests; a serial URL cannot
         open them. Use a fresh glove: this consumes the run ``start`` would stream. Nobody
-        waits for a file: a ``wait_at`` is skipped.
+        waits for a file: ``wait_at`` is skipped.
         """
-        self._go_on.set()
+        self._released = len(self._waits)
         if self._ports:
             raise RuntimeError("SimulatedGlove.render_to_files: the glove is streaming on ptys")
         if duration_s is not None:
