@@ -74,6 +74,12 @@ MAX_INPUT_AGE_S = 0.025
 """The live pipeline skips (and counts) frames already this old when taken (serial arrival → taken):
 a live hand shows the newest pose; acting on an older one only adds latency."""
 
+LOSSLESS_FRAMES = 1_000_000
+"""Credit and client queue of a run that is not live (``run_demo(live=False)``): the whole session."""
+
+LOSSLESS_SLOWDOWN = 10.0
+"""A run that is not live may take this many times the stream's length to process it."""
+
 MIN_COMPARED = 0.9
 """``fsglove demo`` fails when fewer streamed frames than this share could be compared."""
 
@@ -288,9 +294,9 @@ class _HandRun:
     """One hand's pipeline: glove → serve → client → calibration → live pipeline → scoring."""
 
     def __init__(self, hand: HandSide, seed: int, stream_s: float, out_dir: Path, emit: Callable[[str, object], None],
-                 max_input_age_s: float = MAX_INPUT_AGE_S) -> None:  # fmt: skip
+                 live: bool = True) -> None:  # fmt: skip
         self.hand = hand
-        self.max_input_age_s = max_input_age_s
+        self.live = live
         self.emit = emit
         self.out_dir = out_dir
         self.model = load_hand_model(hand)
@@ -338,7 +344,9 @@ class _HandRun:
             if time.monotonic() > deadline:
                 raise self._fail("start", f"fsglove serve did not listen on 127.0.0.1:{port} within {START_S:g} s")
             time.sleep(0.05)
-        self._client = GrpcGloveSource(f"127.0.0.1:{port}", idle_timeout_s=IDLE_S)
+        # Not live: credit for the whole session, so every frame arrives however slow the consumer.
+        backlog = {} if self.live else {"window": LOSSLESS_FRAMES, "queue_frames": LOSSLESS_FRAMES}
+        self._client = GrpcGloveSource(f"127.0.0.1:{port}", idle_timeout_s=IDLE_S, **backlog)
         while not all(h.connected for h in self._client.health()):
             if self._server.poll() is not None:
                 raise self._fail("start", f"fsglove serve exited: {self._server.stderr.read().decode(errors='replace')[-500:]}")
@@ -443,8 +451,8 @@ class _HandRun:
              RetargetStage(retargeter)],
             [exports, scoring],
             stop=self._session_over,
-            deadline_s=self.session_s - self.calibration_s + PHASE_MARGIN_S,
-            max_age_s=self.max_input_age_s,
+            deadline_s=(1 if self.live else LOSSLESS_SLOWDOWN) * (self.session_s - self.calibration_s) + PHASE_MARGIN_S,
+            max_age_s=MAX_INPUT_AGE_S if self.live else None,
         )  # fmt: skip
         live = pipeline.run(frames)
         if live.ended_by == "idle" and not self.glove.finished:
@@ -627,14 +635,13 @@ def _interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
-def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue",
-                  max_input_age_s: float) -> None:  # fmt: skip
+def _hand_process(hand: str, seed: int, stream_s: float, out_dir: Path, events: "multiprocessing.Queue", live: bool) -> None:
     """One hand end to end in this (child) process; events, then the report or the error, go to ``events``."""
     # SIGTERM (the parent giving up) unwinds like Ctrl-C, so exports are finalised on the way out.
     signal.signal(signal.SIGTERM, _interrupt)
     side = HandSide.parse(hand)
     try:
-        run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)), max_input_age_s)
+        run = _HandRun(side, seed, stream_s, out_dir, lambda kind, payload: events.put((kind, payload)), live)
         try:
             run.start()
             run.run()
@@ -658,13 +665,13 @@ def run_demo(
     stream_s: float = 20.0,
     hands: tuple[str, ...] = ("right", "left"),
     on_event: Callable[[str, object], None] | None = None,
-    max_input_age_s: float = MAX_INPUT_AGE_S,
+    live: bool = True,
 ) -> DemoReport:
     """Run each hand end to end in its own process (in parallel) and measure it against ground truth.
 
     ``on_event(kind, payload)`` receives ``("stage", str)`` and ``("progress", (hand, StepProgress))``.
-    ``max_input_age_s``: the live pipeline's skip age (``MAX_INPUT_AGE_S``); larger keeps more
-    frames on a busy machine, at their latency (an accuracy check that is not about real time).
+    ``live=False`` delivers and processes every frame (gRPC credit for the whole session, no
+    skipping of old frames) however long a busy machine takes: an accuracy run, not a real-time one.
     Raises ``DemoError`` naming the hand and the phase when one fails or misses its deadline.
     """
     if not stream_s > 0:
@@ -678,7 +685,7 @@ def run_demo(
     ctx = multiprocessing.get_context("spawn")
     events = ctx.Queue()
     procs = {
-        hand: ctx.Process(target=_hand_process, args=(hand, seed + i, stream_s, out_dir, events, max_input_age_s), name=f"fsglove-demo-{hand}")
+        hand: ctx.Process(target=_hand_process, args=(hand, seed + i, stream_s, out_dir, events, live), name=f"fsglove-demo-{hand}")
         for i, hand in enumerate(sides)
     }
     # Generous: the session's own length (calibration ≈ 40 s + stream), start-up and pictures.

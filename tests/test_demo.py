@@ -16,9 +16,9 @@ from fsglove_sdk.demo import HandReport, run_demo
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    # Frames up to 0.5 s old stay in: on a busy machine most would be skipped as too old for live
-    # use, and this test is about accuracy and the time contract, not about real time.
-    report = run_demo(out, stream_s=3.0, max_input_age_s=0.5)
+    # Every frame, however slow a busy machine makes the consumer: this test is about accuracy and
+    # the time contract, not about real time (the live skipping is the pipeline tests' and bench_live's).
+    report = run_demo(out, stream_s=3.0, live=False)
     (out / "summary.json").write_text(json.dumps({"hands": report.summary()}))
     return out, json.loads((out / "summary.json").read_text())
 
