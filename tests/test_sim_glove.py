@@ -162,6 +162,19 @@ def test_cli_sim_writes_configs(tmp_path, capsys):
     assert "--rate 7: not an HI229 rate" in capsys.readouterr().err
 
 
+def _stream_until(glove, ticks):
+    """Wait (30 s at most) until the glove has written ``ticks`` ticks, release the wait, and run to the end."""
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(glove.ground_truth) < ticks and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(glove.ground_truth) >= ticks, "the glove streams while the user waits"
+        glove.go_on()
+        assert glove.wait(30.0)
+    finally:
+        glove.stop()
+
+
 def test_a_waiting_user_holds_the_pose_and_goes_on_with_the_motion():
     """Up to ``wait_at`` the motion plays; then the previous pose is held, streamed, until ``go_on``."""
     from fsglove_sdk.sim.motion import join
@@ -170,15 +183,7 @@ def test_a_waiting_user_holds_the_pose_and_goes_on_with_the_motion():
     bent[2:4, 2] = 0.8
     motion = join([static_pose(np.zeros((16, 3)), 0.3, 100.0), static_pose(bent, 0.3, 100.0)], 100.0)
     glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=[30]).start()
-    try:
-        deadline = time.monotonic() + 30.0
-        while len(glove.ground_truth) < 60 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(glove.ground_truth) >= 60, "the glove streams while the user waits"
-        glove.go_on()
-        assert glove.wait(30.0)
-    finally:
-        glove.stop()
+    _stream_until(glove, 60)
     gt = glove.ground_truth.arrays()
     ticks = len(gt["frame_index"])
     assert glove.waited_ticks >= 30 and ticks == len(motion) + glove.waited_ticks
@@ -200,15 +205,7 @@ def test_a_wait_released_before_it_is_reached_is_not_waited_at():
     glove = SimulatedGlove(seed=3, motion=motion, profile="ideal", wait_at=[20, 40])
     glove.go_on()  # the app captured the first hold before the user got to its end
     glove.start()
-    try:
-        deadline = time.monotonic() + 30.0
-        while len(glove.ground_truth) < 70 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(glove.ground_truth) >= 70, "the glove streams while the user waits at the second"
-        glove.go_on()
-        assert glove.wait(30.0)
-    finally:
-        glove.stop()
+    _stream_until(glove, 70)  # waiting at the second
     played = [glove.motion_index(t) for t in range(len(glove.ground_truth))]
     assert played[:40] == list(range(40)) and set(played[40:40 + glove.waited_ticks]) == {39}
     assert played[40 + glove.waited_ticks:] == list(range(40, 60))

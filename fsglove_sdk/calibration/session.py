@@ -311,7 +311,7 @@ class CalibrationSession:
         if tracker_pose is not None:
             self._tracker_window.append(tracker_pose)
         elapsed = (frame.frame_time_ns - self._hold_start_ns) / 1e9
-        unheard = self._detector.has_data & ~np.any([f.fresh for f in self._window], axis=0)
+        unheard = self._detector.has_data & np.isnan(self._hold_ref[:, 0])  # no fresh sample yet in this hold
         if elapsed < duration or unheard.any():
             return self._progress(StepState.HOLDING, min(elapsed / duration, 0.99 if unheard.any() else 1.0), still)
         means, spreads = self._robust_hold(self._window)
