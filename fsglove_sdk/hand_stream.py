@@ -14,13 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsglove_sdk.calibration.imu_to_pose import ImuToPose
+from fsglove_sdk.calibration.imu_to_pose import ImuToPose, pose_from_link_quats
 from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import NUM_IMUS, GloveFrame, HandSide, ImuStatus, RigidBodyPose
-from fsglove_sdk.hand.anatomy import pose_from_link_rotations
 from fsglove_sdk.hand.fast import FastHand
 from fsglove_sdk.hand.model_data import JOINT_PARENTS, HandModelData
-from fsglove_sdk.rotations import axis_angle_to_quat, quat_to_matrix
+from fsglove_sdk.rotations import axis_angle_to_quat, matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix
 
 
 @dataclass(slots=True)
@@ -72,6 +71,9 @@ class WrongHandError(ValueError):
     """A glove frame of the other hand than the tracker's profile: calibrating it would give a mirrored pose."""
 
 
+_MISSING = int(ImuStatus.MISSING)
+
+
 class HandTracker:
     """Turns glove frames of one hand into ``HandFrame``s with a calibration profile.
 
@@ -98,7 +100,9 @@ class HandTracker:
         self.with_vertices = with_vertices
         self.refiner = refiner
         self._hand = FastHand(model, profile.betas)
-        self._A = profile.model_R_imuworld
+        self._model_q_imuworld = matrix_to_quat(profile.model_R_imuworld)
+        self._refined_link_R_imu: np.ndarray | None = None
+        self._refined_imu_q_link = np.empty((NUM_IMUS, 4))
         self._to_pose = ImuToPose(profile.model_R_imuworld, profile.link_R_imu)
         self._last_pose = np.zeros((NUM_IMUS, 3))
         self._rest_wrist = self._hand.joints_rest[0].copy()
@@ -117,7 +121,7 @@ class HandTracker:
         quats = np.empty((NUM_IMUS, 4))
         usable = np.zeros(NUM_IMUS, dtype=bool)
         for k, sample in enumerate(frame.samples):
-            if sample is not None and not sample.status & ImuStatus.MISSING:
+            if sample is not None and not int(sample.status) & _MISSING:
                 quats[k] = sample.quat
                 usable[k] = True
             else:
@@ -125,9 +129,9 @@ class HandTracker:
         if self.refiner is None:
             pose = self._to_pose.pose(quats)
         else:
-            model_R_imu = self._A @ quat_to_matrix(quats)
-            link_R_imu = self.refiner.observe(frame.frame_time_ns, model_R_imu, usable & frame.fresh)
-            pose = pose_from_link_rotations(model_R_imu @ np.swapaxes(link_R_imu, -1, -2))
+            model_q_imu = quat_multiply(self._model_q_imuworld, quats)
+            link_R_imu = self.refiner.observe(frame.frame_time_ns, quat_to_matrix(model_q_imu), usable & frame.fresh)
+            pose = pose_from_link_quats(quat_multiply(model_q_imu, self._imu_q_link(link_R_imu)))
         computed = joint_validity(usable)
         pose[~computed] = self._last_pose[~computed]
         self._last_pose[computed] = pose[computed]
@@ -152,6 +156,13 @@ class HandTracker:
             tracked=tracked,
             vertices=vertices,
         )
+
+    def _imu_q_link(self, link_R_imu: np.ndarray) -> np.ndarray:
+        """``(16, 4)`` inverse installations as quaternions; converted again only when the refiner changed them."""
+        if self._refined_link_R_imu is None or not np.array_equal(link_R_imu, self._refined_link_R_imu):
+            self._refined_link_R_imu = np.array(link_R_imu, dtype=float)
+            self._refined_imu_q_link = quat_conjugate(matrix_to_quat(self._refined_link_R_imu))
+        return self._refined_imu_q_link
 
     def stream(self, frames: Iterable[GloveFrame]) -> Iterator[HandFrame]:
         """Iterator API: one ``HandFrame`` per glove frame."""

@@ -52,16 +52,20 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from unit quaternions ``(..., 4)``."""
-    q = quat_normalize(q)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+    q = np.asarray(q, dtype=float)
+    # Dividing by |q|² instead of normalising first gives the same matrix; the entries go
+    # into one preallocated array (this runs per frame).
+    s = 2.0 / np.maximum(np.sum(q * q, axis=-1), _EPS)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1.0 - (yy + zz), xy - wz, xz + wy
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = xy + wz, 1.0 - (xx + zz), yz - wx
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = xz - wy, yz + wx, 1.0 - (xx + yy)
+    return R
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
@@ -114,23 +118,22 @@ def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
 def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from axis-angle ``(..., 3)``, radians (Rodrigues)."""
     aa = np.asarray(rotvec, dtype=float)
-    theta2 = np.sum(aa * aa, axis=-1)
+    x, y, z = aa[..., 0], aa[..., 1], aa[..., 2]
+    theta2 = x * x + y * y + z * z
     small = theta2 < 1e-8
     t2 = np.where(small, 1.0, theta2)
     theta = np.sqrt(t2)
-    # Series terms keep small angles exact.
+    # R = I + a K + b K², K² = v vᵀ − |v|² I; series terms keep small angles exact.
     a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
     b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / t2)
-    x, y, z = aa[..., 0], aa[..., 1], aa[..., 2]
-    K = np.zeros(aa.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -z, y
-    K[..., 1, 0], K[..., 1, 2] = z, -x
-    K[..., 2, 0], K[..., 2, 1] = -y, x
-    # K² = v vᵀ − |v|² I, cheaper than the matrix product (this runs per frame).
-    K2 = aa[..., :, None] * aa[..., None, :]
-    K2[..., [0, 1, 2], [0, 1, 2]] -= theta2[..., None]
-    R = a[..., None, None] * K + b[..., None, None] * K2
-    R[..., [0, 1, 2], [0, 1, 2]] += 1.0
+    ax, ay, az = a * x, a * y, a * z
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    bxx, byy, bzz = b * x * x, b * y * y, b * z * z
+    # Entries written into one preallocated array (this runs per frame).
+    R = np.empty(aa.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1.0 - (byy + bzz), bxy - az, bxz + ay
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = bxy + az, 1.0 - (bxx + bzz), byz - ax
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = bxz - ay, byz + ax, 1.0 - (bxx + byy)
     return R
 
 

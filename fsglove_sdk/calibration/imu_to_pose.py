@@ -44,7 +44,6 @@ class ImuToPose:
         a = matrix_to_quat(model_R_imuworld)
         c_conj = matrix_to_quat(link_R_imu) * np.array([1.0, -1.0, -1.0, -1.0])
         self._M = _left_matrix(a) @ _right_matrix(c_conj)
-        self._parents = np.where(JOINT_PARENTS < 0, 0, JOINT_PARENTS)
 
     def link_quats(self, imuworld_q_imu: np.ndarray) -> np.ndarray:
         """``(..., 16, 4)`` model-frame link orientations from ``(..., 16, 4)`` readings."""
@@ -52,15 +51,26 @@ class ImuToPose:
 
     def pose(self, imuworld_q_imu: np.ndarray) -> np.ndarray:
         """``(..., 16, 3)`` axis-angle pose: joint 0 = wrist in the model world, others parent-relative."""
-        link = self.link_quats(np.asarray(imuworld_q_imu, dtype=float))
-        p = link[..., self._parents, :]
-        pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-        qw, qx, qy, qz = link[..., 0], link[..., 1], link[..., 2], link[..., 3]
-        local = np.empty_like(link)
-        # p* ⊗ q, written out: the conjugate folds into the signs.
-        local[..., 0] = pw * qw + px * qx + py * qy + pz * qz
-        local[..., 1] = pw * qx - px * qw - py * qz + pz * qy
-        local[..., 2] = pw * qy + px * qz - py * qw - pz * qx
-        local[..., 3] = pw * qz - px * qy + py * qx - pz * qw
-        local[..., 0, :] = link[..., 0, :]
-        return quat_to_axis_angle(local)
+        return pose_from_link_quats(self.link_quats(np.asarray(imuworld_q_imu, dtype=float)))
+
+
+_PARENTS = np.where(JOINT_PARENTS < 0, 0, JOINT_PARENTS)
+
+
+def pose_from_link_quats(model_q_link: np.ndarray) -> np.ndarray:
+    """``(..., 16, 3)`` axis-angle pose from ``(..., 16, 4)`` link orientations in the model frame.
+
+    Joint 0 is the wrist's orientation in the model world, the others ``q_parent* ⊗ q_child``.
+    """
+    link = model_q_link
+    p = link[..., _PARENTS, :]
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = link[..., 0], link[..., 1], link[..., 2], link[..., 3]
+    local = np.empty_like(link)
+    # p* ⊗ q, written out: the conjugate folds into the signs.
+    local[..., 0] = pw * qw + px * qx + py * qy + pz * qz
+    local[..., 1] = pw * qx - px * qw - py * qz + pz * qy
+    local[..., 2] = pw * qy + px * qz - py * qw - pz * qx
+    local[..., 3] = pw * qz - px * qy + py * qx - pz * qw
+    local[..., 0, :] = link[..., 0, :]
+    return quat_to_axis_angle(local)
