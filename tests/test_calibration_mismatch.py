@@ -10,7 +10,7 @@ from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.rotations import axis_angle_to_matrix
 from fsglove_sdk.sim.calibration_study import calibrate_method, evaluate, simulate_subject
-from fsglove_sdk.sim.mismatch import FAMILIES, MismatchSpec, apply_anatomy, draw_mismatch, heading_error
+from fsglove_sdk.sim.mismatch import FAMILIES, MismatchSpec, apply_anatomy, draw_mismatch, heading_error, subject_model
 from fsglove_sdk.sim.motion import static_pose
 
 
@@ -51,6 +51,33 @@ def test_hinge_axes_of_a_mismatch_subject_are_its_own(model):
     tilt = np.rad2deg(np.arccos(abs(axis @ frames[pip][:, 2])))
     assert 0.1 < tilt < 15.0  # ... which is not the model's
     assert np.allclose(motion.pose[0, 1], 0.0) and np.allclose(motion.pose[0, 3], 0.0)
+
+
+@pytest.mark.parametrize("hand", ["right", "left"])
+def test_subject_links_have_their_own_lengths_outside_the_shape_space(hand):
+    model = load_hand_model(hand)
+    drawn = draw_mismatch(MismatchSpec.only("bone_lengths"), 4)
+    assert 0.01 < np.std(drawn.link_scale[1:]) < 0.06
+    own = subject_model(model, drawn)
+    parents = np.asarray(model.parents)
+
+    def lengths(m):
+        joints = m.J_regressor @ m.v_template
+        return np.linalg.norm(joints[1:] - joints[parents[1:]], axis=1)
+
+    expected = np.where(parents[1:] > 0, drawn.link_scale[np.maximum(parents[1:], 0)], 1.0)
+    np.testing.assert_allclose(lengths(own) / lengths(model), expected, atol=0.005)
+    # Longer or shorter, not thicker: each fingertip moves along its finger by the links' change.
+    tips = model.tip_vertices()
+    moved_mm = np.linalg.norm(own.v_template[tips] - model.v_template[tips], axis=1) * 1e3
+    assert 0.1 < moved_mm.max() < 8.0
+    # No combination of shape coefficients gives these lengths exactly: the residual of the
+    # best least-squares β fit of the skeleton stays.
+    J_dirs = np.einsum("jv,vcs->jcs", model.J_regressor, model.shapedirs).reshape(-1, model.num_betas)
+    delta = (own.J_regressor @ own.v_template - model.J_regressor @ model.v_template).ravel()
+    beta, *_ = np.linalg.lstsq(J_dirs, delta, rcond=None)
+    assert np.linalg.norm(J_dirs @ beta - delta) > 0.3 * np.linalg.norm(delta)
+    assert subject_model(model, draw_mismatch(MismatchSpec.off(), 4)) is model
 
 
 def test_heading_error_is_continuous_drift_plus_compass_deviation():

@@ -28,7 +28,15 @@ from fsglove_sdk.metrics import fingertip_error, joint_angle_error, pinch_distan
 from fsglove_sdk.rotations import quat_normalize, quat_to_matrix
 from fsglove_sdk.sim.calibration_user import UserSpec, perform_calibration, subject_betas
 from fsglove_sdk.sim.imu_model import SimulatedWearing, draw_wearing, get_profile
-from fsglove_sdk.sim.mismatch import MismatchSpec, SubjectMismatch, apply_anatomy, draw_mismatch, heading_error, shifted_contact_model
+from fsglove_sdk.sim.mismatch import (
+    MismatchSpec,
+    SubjectMismatch,
+    apply_anatomy,
+    draw_mismatch,
+    heading_error,
+    shifted_contact_model,
+    subject_model,
+)
 from fsglove_sdk.sim.motion import Motion, MotionSpec, generate_motion, static_pose
 from fsglove_sdk.sim.offline import WearingDynamics, glove_frames_from_motion
 
@@ -122,7 +130,7 @@ def simulate_subject(
     contact_model = model
     if drawn is not None:
         user = replace(user, posture_shared_fraction=mismatch.posture_shared_fraction, air_flexion_deg=mismatch.air_flexion_deg, posture_seed=seed)
-        contact_model = shifted_contact_model(model, betas, drawn)
+        contact_model = shifted_contact_model(subject_model(model, drawn), betas, drawn)
         ruler_error_m = mismatch.ruler_error_mm * 1e-3
     performance = perform_calibration(contact_model, betas, rng, user)
     wearing = draw_wearing(profile, rng, hand)
@@ -141,7 +149,7 @@ def simulate_subject(
         session.feed(frame)
     if not session.complete:
         raise RuntimeError(f"simulated subject {seed}: the calibration session did not complete")
-    truth = measure_hand(model, betas)
+    truth = measure_hand(subject_model(model, drawn), betas)
     ruler = HandMeasurements(
         truth.length_m + rng.uniform(-ruler_error_m, ruler_error_m), truth.breadth_m + rng.uniform(-ruler_error_m, ruler_error_m)
     )
@@ -302,7 +310,7 @@ def evaluate(
     if not shape_metrics:
         return out
     est_hand = FastHand(model, profile.betas)
-    true_hand = FastHand(model, subject.betas)
+    true_hand = FastHand(subject_model(model, subject.mismatch), subject.betas)
     sel = slice(None, None, eval_every)
     v_est, j_est, kp_est = est_hand.forward(poses[sel])
     v_true, j_true, kp_true = true_hand.forward(truth[sel])

@@ -20,7 +20,10 @@ its own departures, one family at a time or all together (``MismatchSpec.only``)
   deviation from hard and soft iron near the hand);
 - ``six_axis``: 6-axis mode: arbitrary initial headings, faster drift, no magnetometer;
 - ``contacts``: the pinches touch at points shifted from the model's pulp vertices and the
-  ruler measurements err by up to ``ruler_error_mm`` (ideal: 2 mm).
+  ruler measurements err by up to ``ruler_error_mm`` (ideal: 2 mm);
+- ``bone_lengths``: every finger link is longer or shorter than the model's shape space can
+  say (``bone_length_sd``, a fraction per link): the subject's pinches, ruler and meshes come
+  from its own skeleton, which no β reproduces.
 
 Where the default magnitudes come from (each is a parameter):
 
@@ -48,8 +51,10 @@ Where the default magnitudes come from (each is a parameter):
 - Contacts: a pulp pad is ~10 mm wide; pinch contact points shifted by σ = 3 mm and a
   self-measured hand length off by up to ±4 mm are assumptions.
 
-Bone lengths outside the model's shape space are not simulated (the evaluation meshes
-come from the model's shape space).
+- Bone lengths: phalanx length proportions vary between people by a few percent beyond what
+  overall hand size explains (Buryanov & Kotiuk 2010, "Proportions of hand segments", Int J
+  Morphol 28(3):755-758); a 10-component shape space captures the common part, so σ = 3 % per
+  link of residual length is an assumption of that order.
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from fsglove_sdk.hand.anatomy import BEND, anatomical_to_pose
-from fsglove_sdk.hand.model_data import FINGER_JOINTS, HandModelData
+from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, HandModelData
 from fsglove_sdk.rotations import axis_angle_to_matrix
 from fsglove_sdk.sim.motion import Motion
 
@@ -67,7 +72,8 @@ HINGES = np.array([2, 3, 5, 6, 8, 9, 11, 12, 14, 15])
 """PIP, DIP, thumb MCP and IP: the joints the pose solver treats as near-hinges."""
 FINGER_MCPS = np.array([1, 4, 7, 10])
 
-FAMILIES = ("hinge_axes", "coupling", "posture", "soft_tissue", "heading_drift", "magnetic", "six_axis", "contacts")
+FAMILIES = ("hinge_axes", "coupling", "posture", "soft_tissue", "heading_drift", "magnetic", "six_axis", "contacts",
+            "bone_lengths")
 """The departure families of ``MismatchSpec`` (``six_axis`` replaces ``magnetic``)."""
 
 _FAMILY_FIELDS = {
@@ -79,6 +85,7 @@ _FAMILY_FIELDS = {
     "magnetic": ("magnetic_deviation_deg",),
     "six_axis": ("six_axis",),
     "contacts": ("pinch_shift_mm", "ruler_error_mm"),
+    "bone_lengths": ("bone_length_sd",),
 }
 
 
@@ -99,6 +106,7 @@ class MismatchSpec:
         six_axis_drift_deg_per_min: σ of the drift rate in 6-axis mode, deg/min.
         pinch_shift_mm: σ per axis of the shift of each pinch's true contact patches, mm.
         ruler_error_mm: The ruler measurements err uniformly within ± this, mm (ideal: 2).
+        bone_length_sd: σ of each finger link's length relative to the model's, a fraction.
     """
 
     hinge_tilt_deg: float = 3.0
@@ -113,11 +121,16 @@ class MismatchSpec:
     six_axis_drift_deg_per_min: float = 3.0
     pinch_shift_mm: float = 3.0
     ruler_error_mm: float = 4.0
+    bone_length_sd: float = 0.03
 
     @classmethod
     def off(cls) -> "MismatchSpec":
         """Every departure off: the ideal cohort's values."""
-        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, False, 3.0, 0.0, 2.0)
+        return cls(
+            hinge_tilt_deg=0.0, frame_tilt_deg=0.0, coupling_rad_per_rad=0.0, posture_shared_fraction=0.0, air_flexion_deg=0.0,
+            soft_tissue_deg=2.0, heading_drift_deg_per_min=0.0, magnetic_deviation_deg=0.0, six_axis=False,
+            six_axis_drift_deg_per_min=3.0, pinch_shift_mm=0.0, ruler_error_mm=2.0, bone_length_sd=0.0,
+        )  # fmt: skip
 
     @classmethod
     def only(cls, family: str) -> "MismatchSpec":
@@ -145,6 +158,7 @@ class SubjectMismatch:
         deviation_rad: ``(16, 2, 2)`` compass deviation (sin, cos) amplitudes of the 1st and 2nd harmonic, rad.
         headings_rad: ``(16,)`` initial headings replacing the wearing's (6-axis), or None.
         pinch_shift_m: ``(2, 3)`` shift of the thumb's and the finger's contact patch, m.
+        link_scale: ``(16,)`` length of each joint's link relative to the model's (1 for the palm).
     """
 
     spec: MismatchSpec
@@ -154,6 +168,7 @@ class SubjectMismatch:
     deviation_rad: np.ndarray
     headings_rad: np.ndarray | None
     pinch_shift_m: np.ndarray
+    link_scale: np.ndarray
 
 
 def draw_mismatch(spec: MismatchSpec, seed: int) -> SubjectMismatch:
@@ -175,7 +190,10 @@ def draw_mismatch(spec: MismatchSpec, seed: int) -> SubjectMismatch:
         deviation = rng.normal(0.0, d(spec.magnetic_deviation_deg), (16, 2, 2))
         headings = None
     shift = rng.normal(0.0, spec.pinch_shift_mm * 1e-3 / np.sqrt(3.0), (2, 3))
-    return SubjectMismatch(spec, axis_angle_to_matrix(tilt), coupling, drift, deviation, headings, shift)
+    link_scale = np.ones(16)
+    # Drawn last: the earlier families' draws stay as they were.
+    link_scale[1:] = np.clip(1.0 + rng.normal(0.0, spec.bone_length_sd, 15), 0.8, 1.2)
+    return SubjectMismatch(spec, axis_angle_to_matrix(tilt), coupling, drift, deviation, headings, shift, link_scale)
 
 
 def subject_frames(frames: np.ndarray, mismatch: SubjectMismatch) -> np.ndarray:
@@ -249,3 +267,35 @@ def shifted_contact_model(model: HandModelData, betas: np.ndarray, mismatch: Sub
         nearest = candidates[np.argsort(np.linalg.norm(verts[candidates] - target, axis=1))[: len(idx)]]
         groups[name] = np.sort(nearest)
     return replace(model, vertex_groups=groups)
+
+
+def subject_model(model: HandModelData, mismatch: SubjectMismatch | None) -> HandModelData:
+    """``model`` with the subject's own link lengths: its template stretched along each finger link.
+
+    Joint ``j``'s link runs from joint ``j`` to its child (the distal links: to the fingertip
+    vertex). The subject's rest joints are the model's with every link scaled by
+    ``link_scale``; each vertex moves by its skinning-weighted blend of the links it belongs
+    to — the link's joint displacement plus the stretch of its offset along the link axis —
+    so the fingers get longer or shorter, never thicker.
+    """
+    if mismatch is None or np.allclose(mismatch.link_scale, 1.0):
+        return model
+    v = np.asarray(model.v_template, dtype=float)
+    joints = model.J_regressor @ v
+    parents = np.asarray(model.parents)
+    children = {int(p): j for j, p in enumerate(parents) if p >= 0}
+    tips = dict(zip((FINGER_JOINTS[f][-1] for f in FINGERS), v[model.tip_vertices()]))
+    scale = mismatch.link_scale
+    moved = joints.copy()
+    for j in range(1, len(parents)):  # parents come first in MANO's order
+        p = parents[j]
+        moved[j] = moved[p] + (scale[p] if p > 0 else 1.0) * (joints[j] - joints[p])
+    out = np.zeros_like(v)
+    for j in range(len(parents)):
+        end = joints[children[j]] if j in children else tips.get(j)
+        offset = v - joints[j]
+        if end is not None and j > 0:
+            axis = (end - joints[j]) / np.linalg.norm(end - joints[j])
+            offset = offset + (scale[j] - 1.0) * (offset @ axis)[:, None] * axis
+        out += model.weights[:, j : j + 1] * (moved[j] + offset)
+    return replace(model, v_template=out)
