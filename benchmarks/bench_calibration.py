@@ -106,14 +106,18 @@ def _calibrate_counted(subject, model, method, failures: dict, **kwargs):
         return None
 
 
-def run_subject(seed: int, seconds: float, eval_every: int, stretch: float, mismatch: MismatchSpec | None = None) -> dict:
-    """Every table's numbers for one subject (``mismatch``: a mismatch-cohort subject, no stretch table)."""
+def run_subject(seed: int, seconds: float, eval_every: int, stretch: float, mismatch: MismatchSpec | None = None,
+                methods: tuple[str, ...] = METHODS, full: bool = True) -> dict:
+    """Every table's numbers for one subject (``mismatch``: a mismatch-cohort subject, no stretch table).
+
+    ``full=False``: only the main accuracy of ``methods`` (no shape split, σ sweep or aligned headings).
+    """
     torch.set_num_threads(1)
     model = load_hand_model("right")
     subject = simulate_subject(model, seed, 2.0, seconds, mismatch=mismatch)
     out: dict = {"main": {}, "refused": {}, "sigma": {0.0: {}, 4.0: {}}, "stretch": {}, "refine_us": [], "failures": {}}
     ours = None
-    for method in METHODS:
+    for method in methods:
         result = _calibrate_counted(subject, model, method, out["failures"])
         if result is None:
             continue
@@ -121,6 +125,8 @@ def run_subject(seed: int, seconds: float, eval_every: int, stretch: float, mism
         out["main"][method] = dict(evaluate(subject, model, result.profile, eval_every), ms=result.compute_ms)
         if method == "ours":
             ours = result.profile
+    if not full:
+        return out
     if ours is not None:
         from fsglove_sdk.calibration.calibrate import calibrate
 
@@ -228,6 +234,38 @@ def _cohort_tables(name: str, results: list[dict], args) -> dict:
     return summary
 
 
+FAMILY_METHODS = ("ours", "three-pose only", "oracle")
+
+
+def _family_tables(by_family: dict[str, list[dict]]) -> dict:
+    """One row per departure family alone: joint mean / p95, fingertip and tracked mesh per method."""
+    print()
+    print("## One departure family at a time (mismatch cohort; joint mean / p95 deg, fingertip mm, mesh mm; simulated)")
+    print()
+    print("| family | " + " | ".join(FAMILY_METHODS) + " | ours better on joints / tip / mesh |")
+    print("|---|" + "---|" * (len(FAMILY_METHODS) + 1))
+    summary: dict = {}
+    for family, results in by_family.items():
+        row = {}
+        for m in FAMILY_METHODS:
+            rows = [r["main"][m] for r in results if m in r["main"]]
+            failures = sum(r["failures"].get(m, 0) for r in results)
+            if not rows:
+                row[m] = {"failures": failures}
+                continue
+            row[m] = {"joint_mean_deg": _mean([r["joint_deg"] for r in rows]), "joint_p95_deg": _p95([r["joint_deg"] for r in rows]),
+                      "fingertip_mean_mm": _mean([r["tip_mm"] for r in rows]), "mesh_mean_mm": _mean([r["mesh_mm"] for r in rows]),
+                      "failures": failures, "subjects": len(rows)}  # fmt: skip
+        summary[family] = row
+        ours, base = row["ours"], row["three-pose only"]
+        keys = ("joint_mean_deg", "fingertip_mean_mm", "mesh_mean_mm")
+        better = " / ".join("yes" if k in ours and k in base and ours[k] < base[k] else "no" for k in keys)
+        cells = [f"{c['joint_mean_deg']:.2f} / {c['joint_p95_deg']:.2f}, {c['fingertip_mean_mm']:.1f}, {c['mesh_mean_mm']:.2f}"
+                 if "joint_mean_deg" in c else f"failed ({c['failures']})" for c in row.values()]  # fmt: skip
+        print(f"| {family} | " + " | ".join(cells) + f" | {better} |")
+    return summary
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--subjects", type=int, default=20)
@@ -238,12 +276,29 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="subjects simulated in parallel")
     parser.add_argument("--cohort", choices=("ideal", "mismatch", "both"), default="both")
     parser.add_argument("--only", choices=FAMILIES, default=None, help="mismatch cohort with this departure family alone")
+    parser.add_argument("--families", action="store_true",
+                        help="each departure family alone, " + ", ".join(FAMILY_METHODS) + " only (no sweeps)")
     parser.add_argument("--json", type=str, default=None, help="write the summary here")
     args = parser.parse_args()
     start = time.perf_counter()
+    seeds = range(args.first_seed, args.first_seed + args.subjects)
+    if args.families:
+        by_family: dict[str, list[dict]] = {}
+        for family in FAMILIES:
+            work = partial(run_subject, seconds=args.seconds, eval_every=args.eval_every, stretch=args.stretch,
+                           mismatch=MismatchSpec.only(family), methods=FAMILY_METHODS, full=False)  # fmt: skip
+            with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+                by_family[family] = list(pool.imap(work, seeds))
+            print(f"{family}: {args.subjects} subjects done, {time.perf_counter() - start:.0f} s", flush=True)
+        summary = {"subjects": args.subjects, "first_seed": args.first_seed, "seconds": args.seconds,
+                   "families": _family_tables(by_family)}  # fmt: skip
+        print(f"\nTotal run {time.perf_counter() - start:.0f} s, {args.jobs} jobs.")
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(summary, f, indent=1)
+        return
     cohorts = {"ideal": None, "mismatch": MismatchSpec.only(args.only) if args.only else MismatchSpec()}
     names = list(cohorts) if args.cohort == "both" else [args.cohort]
-    seeds = range(args.first_seed, args.first_seed + args.subjects)
     summary: dict = {"subjects": args.subjects, "first_seed": args.first_seed, "seconds": args.seconds, "only": args.only, "cohorts": {}}
     stretch_results = []
     for name in names:
