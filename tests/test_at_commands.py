@@ -80,12 +80,12 @@ def test_send_setup_writes_the_exact_bytes_and_reads_the_replies():
 def test_scan_reports_rate_ids_and_tags_of_a_streaming_imu():
     with PtyPair() as pty:
         stop = threading.Event()
+        written = [0]
 
         def stream() -> None:
-            n = 0
             while not stop.is_set():
-                pty.write(encode_imusol(7, 5000 + 20 * n, (1, 0, 0, 0)))
-                n += 1
+                pty.write(encode_imusol(7, 5000 + 20 * written[0], (1, 0, 0, 0)))
+                written[0] += 1
                 time.sleep(0.02)
 
         writer = threading.Thread(target=stream, daemon=True)
@@ -95,7 +95,10 @@ def test_scan_reports_rate_ids_and_tags_of_a_streaming_imu():
         writer.join()
     assert result.answer == "hi229" and result.baud == 115200
     assert result.ids == [7] and result.tags == [0x91]
-    assert 15 <= result.frames <= 30
+    # What the scan counts is what it read in its window: a starved writer thread writes fewer
+    # frames than 25, never the scan more than were written.
+    assert 2 <= result.frames <= written[0]
+    assert result.bytes_read >= result.frames * len(encode_imusol(7, 0, (1, 0, 0, 0)))
     assert result.rate_hz == pytest.approx(50.0, rel=1e-6)  # from device timestamps 20 ms apart
 
 
