@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Mapping
+from typing import Any
 
+from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.pipeline import LIVE_MAX_AGE_S
 
 SENDERS = (("foxglove", "foxglove_ws", "127.0.0.1:8765"), ("vmc", "vmc", "127.0.0.1:39539"))
@@ -30,9 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--source", required=True, help="glove source (see fsglove monitor), e.g. sim:right or grpc://pi:50051")
     p.add_argument("--profile", required=True, help="calibration profile (.json) of the source's hand")
-    for option, plugin, default in SENDERS:
-        p.add_argument(f"--{option}", nargs="?", const=default, default=None, metavar="HOST:PORT",
-                       help=f"send with the '{plugin}' plugin (default address {default})")  # fmt: skip
+    add_sender_arguments(p)
     p.add_argument("--robot", default="none", help="retarget onto this robot too (leap_right, leap_left, a config .toml; default none)")
     p.add_argument("--option", action="append", default=[], metavar="SENDER.KEY=VALUE",
                    help="sender option, e.g. foxglove.mesh_rate_hz=5 (VALUE parsed as JSON when it can be)")  # fmt: skip
@@ -43,6 +44,59 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--mano-dir", help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl (default: open model)")
     p.set_defaults(func=run)
+
+
+def add_sender_arguments(p: argparse.ArgumentParser, options: tuple[str, ...] = tuple(o for o, _, _ in SENDERS)) -> None:
+    """``--foxglove [HOST:PORT]`` etc. for the live senders named in ``options`` (what ``view`` and ``teleop`` share)."""
+    for option, plugin, default in SENDERS:
+        if option in options:
+            p.add_argument(f"--{option}", nargs="?", const=default, default=None, metavar="HOST:PORT",
+                           help=f"send the live hand with the '{plugin}' plugin (default address {default})")  # fmt: skip
+
+
+def open_senders(args: argparse.Namespace, model: Any, hand: HandSide | None, robot: bool,
+                 options: Mapping[str, Mapping[str, object]] | None = None, command: str = "stream") -> list[Any]:  # fmt: skip
+    """The live senders ``args`` asks for (``--foxglove``, ``--vmc``), opened; each prints where it sends.
+
+    Args:
+        args: Parsed arguments; a sender's option absent or None is not opened.
+        model: The hand model (``HandModelData``) the senders draw with.
+        hand: The stream's hand: its channels exist from the start (None: from its first frame).
+        robot: Whether the frames will carry retargeted robot joints.
+        options: Sender option name → plugin options (``--option foxglove.mesh_rate_hz=5``).
+        command: The command's name, for the printed lines.
+
+    Raises:
+        CliError: A plugin that is missing or not live, or an address it cannot use; the
+            senders opened before it are closed.
+    """
+    from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.plugin_api import GROUP_EXPORTERS
+    from fsglove_sdk.registry import PluginError, load
+
+    sinks: list[Any] = []
+    try:
+        for option, plugin, _ in SENDERS:
+            address = getattr(args, option, None)
+            if address is None:
+                continue
+            try:
+                cls = load(GROUP_EXPORTERS, plugin)
+            except PluginError as exc:
+                raise CliError(f"--{option}: {exc}") from None
+            if not getattr(cls, "live", False):
+                raise CliError(f"--{option}: plugin {plugin!r} is not a live sender")
+            try:
+                sinks.append(cls(address, {"model": model, "hands": [hand.value] if hand is not None else [], "robot": robot,
+                                           **(options or {}).get(option, {})}))  # fmt: skip
+            except (ValueError, OSError) as exc:
+                raise CliError(f"--{option} {address}: {exc}") from None
+            print(f"fsglove {command}: {option} → {getattr(sinks[-1], 'url', address)}", flush=True)
+    except BaseException:
+        for sink in sinks:
+            sink.close()
+        raise
+    return sinks
 
 
 def sender_options(pairs: list[str]) -> dict[str, dict[str, object]]:
@@ -71,12 +125,11 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.hand.resolve import load_hand_model
     from fsglove_sdk.hand_stream import HandTracker
     from fsglove_sdk.pipeline import HandStage, Pipeline, RetargetStage
-    from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS
+    from fsglove_sdk.plugin_api import GROUP_RETARGETERS
     from fsglove_sdk.registry import PluginError, load
     from fsglove_sdk.sources import open_source
 
-    chosen = [(option, plugin, getattr(args, option)) for option, plugin, _ in SENDERS if getattr(args, option) is not None]
-    if not chosen:
+    if all(getattr(args, option) is None for option, _, _ in SENDERS):
         raise CliError("nothing to stream to: give --foxglove and/or --vmc")
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration must be > 0, got {args.duration}")
@@ -96,26 +149,13 @@ def run(args: argparse.Namespace) -> int:
             stages.append(RetargetStage(load(GROUP_RETARGETERS, "mink")(args.robot, model=model)))
         except (PluginError, ValueError, OSError) as exc:
             raise CliError(f"--robot {args.robot}: {exc}") from None
-    sinks = []
+    sinks = open_senders(args, model, profile.hand, args.robot != "none", options)
     try:
-        for option, plugin, address in chosen:
-            cls = load(GROUP_EXPORTERS, plugin)
-            if not getattr(cls, "live", False):
-                raise CliError(f"--{option}: plugin {plugin!r} is not a live sender")
-            try:
-                sinks.append(cls(address, {"model": model, "hands": [profile.hand.value], "robot": args.robot != "none",
-                                           **options[option]}))  # fmt: skip
-            except (ValueError, OSError) as exc:
-                raise CliError(f"--{option} {address}: {exc}") from None
-            print(f"fsglove stream: {option} → {getattr(sinks[-1], 'url', address)}", flush=True)
-        try:
-            source = open_source(args.source)
-        except (PluginError, ValueError, OSError) as exc:
-            raise CliError(str(exc)) from None
-    except BaseException:
+        source = open_source(args.source)
+    except (PluginError, ValueError, OSError) as exc:
         for sink in sinks:
             sink.close()
-        raise
+        raise CliError(str(exc)) from None
     pipeline = Pipeline(stages, sinks, max_frames=args.frames, deadline_s=args.duration, max_age_s=args.max_age or None)
     try:
         with source:

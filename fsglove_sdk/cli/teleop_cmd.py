@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from fsglove_sdk.cli.stream_cmd import add_sender_arguments, open_senders
 from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, ExporterSink, HandStage, Pipeline, RetargetStage, RobotStage, arrival_time_ns
 
 
@@ -39,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--output", help="robot-output plugin name (default: the one that drives --robot)")
     p.add_argument("--retargeter", default="mink", help="retargeter plugin name (default mink)")
     p.add_argument("--record", help="also write the glove and hand frames to this .mcap file")
+    add_sender_arguments(p, ("foxglove",))
     p.add_argument("--dry-run", action="store_true", help="run everything but switch torque on")
     p.add_argument("--current-limit", type=int, help="servo current limit, mA (LEAP default 350; full motors ~550)")
     p.add_argument("--max-velocity", type=float, help="slew limit of every joint, rad/s (default 6)")
@@ -181,6 +183,13 @@ def run(args: argparse.Namespace) -> int:
                     raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
             sinks = [status] + ([ExporterSink(exporter, raw=True)] if exporter is not None else [])
             try:
+                sinks += open_senders(args, model, profile.hand, robot=True, command="teleop")
+            except BaseException:
+                if exporter is not None:
+                    exporter.close()
+                raise
+            pipeline = None
+            try:
                 with open_source(args.source) as source:
                     frames = iter(source.frames())
                     # The watchdog starts with the output: start it once frames flow, not while the source opens.
@@ -202,6 +211,10 @@ def run(args: argparse.Namespace) -> int:
                     raise
                 # The robot output's bus failed (port lost, servo gone); close() still tries torque off.
                 raise CommandFailed(f"{exc} (torque off attempted)") from None
+            finally:
+                if pipeline is None:  # it never ran, so it closed nothing: the file and the servers end here
+                    for sink in sinks:
+                        sink.close()
     except KeyboardInterrupt:
         print("stopping: torque off", file=console_err, flush=True)
     finally:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fsglove_sdk.cli.stream_cmd import add_sender_arguments
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("view", help="live web viewer: calibrate, then watch the hand and the robot")
@@ -18,6 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=30.0, help="scene update limit, Hz (default 30)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--mano-dir", help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl (default: open model)")
+    add_sender_arguments(p, ("foxglove",))
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,7 @@ def robot_factory(robot: str):
 def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.calibration.profile import load_profile
     from fsglove_sdk.cli.main import CliError
+    from fsglove_sdk.cli.stream_cmd import open_senders
     from fsglove_sdk.hand.resolve import load_hand_model
     from fsglove_sdk.registry import PluginError
     from fsglove_sdk.sources import open_source
@@ -59,7 +63,15 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     state = ViewerState(lambda hand: load_hand_model(hand, mano_dir=args.mano_dir), profile, args.profile or "",
                         on_captured=source.calibration_captured)  # fmt: skip
-    app = ViewerApp(source, state, robot_factory(args.robot), args.host, args.port, args.fps, args.output)
+    try:
+        # The senders get the glove frames (IMU health) while calibrating and the hand once a profile exists.
+        model = state.model(profile.hand) if profile is not None else None
+        sinks = open_senders(args, model, profile.hand if profile is not None else None, robot=False,
+                             options={"foxglove": {"mano_dir": args.mano_dir}}, command="view")  # fmt: skip
+    except BaseException:
+        source.close()
+        raise
+    app = ViewerApp(source, state, robot_factory(args.robot), args.host, args.port, args.fps, args.output, sinks)
     try:
         try:
             app.start()

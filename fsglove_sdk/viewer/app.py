@@ -1,7 +1,9 @@
 """The live viewer: a glove source, the viewer state and the viser scene, on their own threads.
 
 The source is read on a reader thread, through the live pipeline with one stage that
-only feeds ``ViewerState`` (cheap), so the glove stream never waits for drawing. The render loop draws the newest
+only feeds ``ViewerState`` (cheap), so the glove stream never waits for drawing; with
+live senders (``fsglove view --foxglove``) a second stage calibrates every frame for them
+and they are the pipeline's sinks. The render loop draws the newest
 frame at most ``fps`` times a second: calibrated hand, joint frames, retargeted
 robot, panels.
 """
@@ -11,14 +13,14 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from fsglove_sdk.datamodel import GloveFrame
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand.fast import FastHand
-from fsglove_sdk.pipeline import LiveFrame, Pipeline
+from fsglove_sdk.pipeline import LiveFrame, Pipeline, PipelineReport, Sink
 from fsglove_sdk.stream_stats import StreamStats
 from fsglove_sdk.viewer.hand_geometry import bone_segments, imu_axes, joint_frames
 from fsglove_sdk.viewer.health import health_markdown, health_rows
@@ -53,6 +55,34 @@ class _StateStage:
         return item
 
 
+class _SenderHandStage:
+    """Calibrates every frame for the live senders once the viewer streams with a profile.
+
+    The senders (``--foxglove``) get each glove frame at the glove's rate: with its hand
+    frame when a profile exists, the glove frame alone (IMU health) while calibrating.
+    A profile accepted later takes over from the next frame.
+    """
+
+    name = "sender-hand"
+
+    def __init__(self, state: ViewerState) -> None:
+        self.state = state
+        self._tracker = None
+        self._profile = None
+
+    def step(self, item: LiveFrame) -> LiveFrame:
+        profile = self.state.profile
+        if profile is not None and self.state.mode is ViewerMode.STREAMING:
+            if self._profile is not profile:
+                from fsglove_sdk.hand_stream import HandTracker
+
+                self._tracker = HandTracker(profile, self.state.model(profile.hand))
+                self._profile = profile
+            item.hand = self._tracker.process(item.glove)
+            item.hand_ns = time.monotonic_ns()
+        return item
+
+
 class ViewerApp:
     """Serves the viewer for one source.
 
@@ -63,10 +93,13 @@ class ViewerApp:
         host / port: Where viser listens (port 0: a free one).
         fps: Scene update limit, Hz.
         default_profile_path: Pre-filled path of the accept button.
+        sinks: Live senders (pipeline sinks, e.g. the Foxglove server) fed every glove frame,
+            calibrated once a profile exists; the app's reader closes them when it ends.
     """
 
     def __init__(self, source, state: ViewerState, make_robot: Callable | None = None, host: str = "127.0.0.1",
-                 port: int = 8080, fps: float = 30.0, default_profile_path: str = "profile.json") -> None:  # fmt: skip
+                 port: int = 8080, fps: float = 30.0, default_profile_path: str = "profile.json",
+                 sinks: Sequence[Sink] = ()) -> None:  # fmt: skip
         self.source = source
         self.state = state
         self.make_robot = make_robot
@@ -74,6 +107,8 @@ class ViewerApp:
         self.port = port
         self.fps = fps
         self.default_profile_path = default_profile_path
+        self.sinks = list(sinks)
+        self.sender_report: PipelineReport | None = None
         self.stats = StreamStats()
         self.rejected_frames = 0
         self.render_errors = 0
@@ -139,9 +174,10 @@ class ViewerApp:
 
     def _read(self) -> None:
         # Every frame reaches the state: the calibration session judges holds on consecutive frames.
-        pipeline = Pipeline([_StateStage(self)], stop=lambda item: self._stop.is_set())
+        stages: list = [_StateStage(self)] + ([_SenderHandStage(self.state)] if self.sinks else [])
+        pipeline = Pipeline(stages, self.sinks, stop=lambda item: self._stop.is_set())
         try:
-            report = pipeline.run(self.source.frames())
+            report = self.sender_report = pipeline.run(self.source.frames())
             if report.ended_by == "idle":
                 self.last_error = f"source went silent: {report.idle_error}"
         except OSError as exc:
@@ -204,10 +240,13 @@ class ViewerApp:
             next_t = max(next_t, time.monotonic() - period)
 
     def stop(self) -> None:
-        """Stop rendering, close the source and the server, join the reader."""
+        """Stop rendering, close the source and the server, join the reader (which closes the senders)."""
         self._stop.set()
         self.source.close()
         if self._reader is not None:
             self._reader.join(5.0)
+        else:  # the pipeline never ran, so it closed no sender
+            for sink in self.sinks:
+                sink.close()
         if self._server is not None:
             self._server.stop()

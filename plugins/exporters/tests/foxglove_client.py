@@ -73,3 +73,24 @@ class FoxgloveClient:
 
     def close(self):
         self.ws.close()
+
+
+def free_port():
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def connect_when_served(proc, url, timeout_s=30.0):
+    """A client of ``url`` once the command ``proc`` (a ``Popen``) serves it; fails with its output if it exits first."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"{url} was not served within {timeout_s} s"
+        try:
+            return FoxgloveClient(url, timeout_s=2)
+        except OSError:
+            time.sleep(0.2)

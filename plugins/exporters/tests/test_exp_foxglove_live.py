@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from foxglove_client import FoxgloveClient
+from foxglove_client import FoxgloveClient, connect_when_served, free_port
 
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.datamodel import ImuStatus
@@ -177,25 +177,14 @@ def test_addresses_and_bind_errors_are_named():
 
 def test_fsglove_stream_serves_foxglove(tmp_path, sim_right):
     """The command end to end: sim glove over its serial path → pipeline → Foxglove server → protocol client."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     profile = save_profile(sim_right.profile, tmp_path / "right.json")
     cmd = [sys.executable, "-m", "fsglove_sdk.cli.main", "stream", "--source", "sim:right,seed=2,duration=30",
            "--profile", str(profile), "--foxglove", f"127.0.0.1:{port}", "--duration", "20"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     client = None
     try:
-        deadline = time.monotonic() + 30
-        while client is None:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the stream did not serve"
-            try:
-                client = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout_s=2)
-            except OSError:
-                time.sleep(0.2)
+        client = connect_when_served(proc, f"ws://127.0.0.1:{port}")
         try:
             client.wait_for_topics(["/hand/right/tf"], timeout_s=30)
             client.subscribe(["/hand/right/tf"])
