@@ -6,7 +6,8 @@ the serial driver and serves them over gRPC on loopback; the PC client receives
 them, a simulated NatNet tracker on the back of the hand supplies wrist poses;
 the guided session captures the calibration (reference poses, functional
 motion, pinches, tracker alignment), DiffHCal solves it, and the calibrated
-hand stream runs live — retargeted onto a LEAP hand and exported to MCAP, BVH
+hand stream runs live — retargeted onto a LEAP hand and exported to MCAP (with the
+raw glove frames and tracker samples, as ``fsglove record`` keeps them), BVH
 and OpenVR-style JSON. Everything is measured against the simulator's ground
 truth. Plugins are used through the registry, as any application would.
 
@@ -457,11 +458,12 @@ class _HandRun:
         # interpreter the live stages need.
         # Not live, every frame reaches the exporters: on a busy machine their backlog takes a while to drain.
         close_s = SINK_CLOSE_S * (1 if self.live else LOSSLESS_SLOWDOWN)
-        exports = ProcessSink(demo_exporters, (str(stem), str(self.report.profile_path), self.hand.value), name="exporters",
-                              close_s=close_s)  # fmt: skip
+        exports = ProcessSink(demo_exporters, (str(stem), str(self.report.profile_path), self.hand.value, self._aligner.clock,
+                                               self._aligner.offset_ns),
+                              name="exporters", close_s=close_s)  # fmt: skip
         scoring = _ScoringSink(self._client)
         pipeline = Pipeline(
-            [TrackerStage(self._aligner, hold_s=TRACKER_HOLD_S), HandStage(HandTracker(profile, self.model, refiner=refiner)),
+            [TrackerStage(self._aligner, hold_s=TRACKER_HOLD_S, record=True), HandStage(HandTracker(profile, self.model, refiner=refiner)),
              RetargetStage(retargeter)],
             [exports, scoring],
             stop=self._session_over,
@@ -589,12 +591,17 @@ class _HandRun:
 DEMO_EXPORT_SUFFIXES = (".mcap", ".bvh", ".openvr.jsonl")
 
 
-def demo_exporters(stem: str, profile_path: str, hand: str) -> list[ExporterSink]:
-    """The demo's exporters (MCAP with the raw glove frames, BVH, OpenVR JSON lines) at ``stem`` + suffix."""
+def demo_exporters(stem: str, profile_path: str, hand: str, tracker_clock: str = "host", tracker_offset_ns: int = 0) -> list[ExporterSink]:
+    """The demo's exporters (MCAP with the raw glove frames and tracker samples, BVH, OpenVR JSON lines) at ``stem`` + suffix.
+
+    The MCAP's metadata says how the live path aligned the tracker (``tracker_clock``, and the
+    offset it estimated, ns), so ``fsglove export`` of the recording places the wrist as the session did.
+    """
     profile = load_profile(profile_path)
     mcap, bvh, openvr = (f"{stem}{suffix}" for suffix in DEMO_EXPORT_SUFFIXES)
+    alignment = {"tracker_clock": tracker_clock, "tracker_offset_ns": str(int(tracker_offset_ns))}
     return [
-        ExporterSink(load(GROUP_EXPORTERS, "mcap")(mcap, {"profiles": [profile], "mesh_rate_hz": 2}), raw=True),
+        ExporterSink(load(GROUP_EXPORTERS, "mcap")(mcap, {"profiles": [profile], "mesh_rate_hz": 2, "metadata": alignment}), raw=True),
         ExporterSink(load(GROUP_EXPORTERS, "bvh")(bvh, {"hand": hand})),
         ExporterSink(load(GROUP_EXPORTERS, "openvr")(openvr, {})),
     ]

@@ -12,7 +12,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
@@ -34,9 +34,13 @@ class FrameQueue(Generic[T]):
         idle_timeout_s: Longest wait for the next item before iteration raises
             ``SourceIdleError``, s; ``math.inf`` only where the caller has its own deadline.
         name: What the queue carries, for error messages (e.g. ``"grpc://pi:50051"``).
+        merge_dropped: ``(dropped, successor) -> successor'``: called for each dropped item with
+            the item that is oldest after it, which it replaces in the queue; what must not be
+            lost with a dropped item (the tracker samples a recorder keeps) moves on to the next.
     """
 
-    def __init__(self, maxlen: int, idle_timeout_s: float = math.inf, name: str = "frame queue") -> None:
+    def __init__(self, maxlen: int, idle_timeout_s: float = math.inf, name: str = "frame queue",
+                 merge_dropped: Callable[[T, T], T] | None = None) -> None:  # fmt: skip
         if maxlen < 1:
             raise ValueError(f"FrameQueue: maxlen must be >= 1, got {maxlen}")
         if not idle_timeout_s > 0:
@@ -48,6 +52,7 @@ class FrameQueue(Generic[T]):
         self._error: BaseException | None = None
         self.idle_timeout_s = idle_timeout_s
         self.name = name
+        self.merge_dropped = merge_dropped
         self.dropped = 0
 
     def put_many(self, items: Iterable[T]) -> None:
@@ -56,7 +61,9 @@ class FrameQueue(Generic[T]):
             self._items.extend(items)
             excess = len(self._items) - self._maxlen
             for _ in range(max(excess, 0)):
-                self._items.popleft()
+                dropped = self._items.popleft()
+                if self.merge_dropped is not None:  # len > maxlen >= 1 before the drop: a successor exists
+                    self._items[0] = self.merge_dropped(dropped, self._items[0])
             self.dropped += max(excess, 0)
             self._cond.notify()
 

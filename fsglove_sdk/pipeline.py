@@ -22,6 +22,7 @@ arrival (its earliest fresh sample's host time) to the end of the stages is kept
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections import deque
@@ -53,6 +54,8 @@ class LiveFrame:
         glove: The synchronized glove frame.
         arrival_ns: Serial arrival of its earliest fresh sample, local ``time.monotonic_ns`` clock.
         tracker_pose: Dorsal tracker pose at the frame's time, when a tracker stage ran.
+        tracker_samples: Raw tracker samples received since the previous frame, when a tracker
+            stage records them (``TrackerStage(record=True)``): what a recorder keeps.
         hand: The calibrated hand frame, when a hand stage ran.
         robot: The retargeting result, when a retarget stage ran.
         taken_ns: When the pipeline took the frame from the source, ``time.monotonic_ns``.
@@ -63,6 +66,7 @@ class LiveFrame:
     glove: GloveFrame
     arrival_ns: int
     tracker_pose: RigidBodyPose | None = None
+    tracker_samples: list[RigidBodyPose] = field(default_factory=list)
     hand: Any = None
     robot: Any = None
     taken_ns: int = 0
@@ -98,17 +102,35 @@ class TrackerStage:
 
     Live, it does not wait for a tracker that lags the glove: a frame up to ``hold_s`` newer
     than the newest pose gets that pose. ``wait_s`` > 0 waits for the exact pose instead.
+
+    With ``record``, each frame also carries the raw samples the aligner received since the
+    previous frame (``tracker_samples``), so a recorder writes the tracker stream beside the
+    glove frames as ``fsglove record`` does; the first frame carries the samples of the
+    ``RECORD_LEAD_S`` before it, so a replay can interpolate its pose too.
     """
 
     name = "tracker"
 
-    def __init__(self, aligner: Any, wait_s: float = 0.0, hold_s: float = 0.02) -> None:
+    RECORD_LEAD_S = 0.5
+    """Tracker samples older than the first frame by up to this much are recorded with it, s."""
+
+    def __init__(self, aligner: Any, wait_s: float = 0.0, hold_s: float = 0.02, record: bool = False) -> None:
         self.aligner = aligner
         self.wait_s = wait_s
         self.hold_s = hold_s
+        self.record = record
+        self._recorded: int | None = None  # samples of ``aligner.received`` already handed on
 
     def step(self, item: LiveFrame) -> LiveFrame:
         item.tracker_pose = self.aligner.pose_at(item.glove.frame_time_ns, timeout_s=self.wait_s, hold_s=self.hold_s)
+        if self.record:
+            received = self.aligner.received  # appended by the aligner's reader thread only
+            end = len(received)
+            if self._recorded is None:
+                since = item.glove.frame_time_ns - int(self.RECORD_LEAD_S * 1e9)
+                self._recorded = next((k for k in range(end) if received[k].host_time_ns >= since), end)
+            item.tracker_samples = received[self._recorded : end]
+            self._recorded = end
         return item
 
 
@@ -163,7 +185,8 @@ class RobotStage:
 
 
 class ExporterSink:
-    """Feeds an ``Exporter``: the hand frame, and first the glove frame for ``raw`` exporters (MCAP)."""
+    """Feeds an ``Exporter``: the hand frame, and first the glove frame and the recorded tracker
+    samples for ``raw`` exporters (MCAP)."""
 
     def __init__(self, exporter: Any, raw: bool = False) -> None:
         self.exporter = exporter
@@ -172,6 +195,8 @@ class ExporterSink:
     def write(self, item: LiveFrame) -> None:
         if self.raw:
             self.exporter.write(item.glove)
+            for sample in item.tracker_samples:
+                self.exporter.write(sample)
         if item.hand is not None:
             self.exporter.write(item.hand)
 
@@ -339,11 +364,22 @@ def sink_name(sink: Sink) -> str:
     return getattr(sink, "name", None) or type(getattr(sink, "exporter", sink)).__name__
 
 
+def carry_tracker_samples(dropped: LiveFrame, successor: LiveFrame) -> LiveFrame:
+    """The successor of a frame a sink's queue dropped, with the dropped frame's tracker samples first.
+
+    A recorder that falls behind loses frames, not the tracker stream: the samples go on with
+    the next frame it writes. The successor is copied (every sink's queue holds the same item).
+    """
+    if not dropped.tracker_samples:
+        return successor
+    return dataclasses.replace(successor, tracker_samples=dropped.tracker_samples + successor.tracker_samples)
+
+
 class _SinkThread:
     def __init__(self, sink: Sink, name: str, maxlen: int) -> None:
         self.sink = sink
         self.name = name
-        self.queue: FrameQueue[LiveFrame] = FrameQueue(maxlen, name=f"sink {self.name}")
+        self.queue: FrameQueue[LiveFrame] = FrameQueue(maxlen, name=f"sink {self.name}", merge_dropped=carry_tracker_samples)
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._run, name=f"fsglove-sink-{self.name}", daemon=True)
         self.thread.start()

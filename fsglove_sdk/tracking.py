@@ -287,6 +287,16 @@ class PoseAligner:
         """Block until the first pose of the body arrived; False on timeout."""
         return self._ready.wait(timeout_s) and self._buffer is not None and len(self._buffer) > 0
 
+    @property
+    def clock(self) -> str:
+        """The clock poses are aligned on (``"host"`` or ``"tracker"``)."""
+        return self._settings[0]
+
+    @property
+    def offset_ns(self) -> int:
+        """The tracker→glove offset on that clock, ns (``glove_time = pose_time + offset_ns``)."""
+        return self._settings[1]
+
     def set_offset(self, offset_ns: int) -> None:
         """Change the tracker→glove offset (e.g. after ``estimate_time_offset``)."""
         self._settings = (self._settings[0], int(offset_ns), *self._settings[2:])

@@ -5,7 +5,9 @@ a busy machine could stream) are the demo's own pass/fail and the live benchmark
 """
 
 import json
+import re
 
+import numpy as np
 import pytest
 
 from fsglove_sdk.cli.main import main
@@ -90,3 +92,45 @@ def test_a_run_that_could_not_compare_or_was_slow_names_why():
 def test_bad_demo_arguments_are_usage_errors(argv, word, capsys, tmp_path):
     assert main(["demo", "--out", str(tmp_path), *argv]) == 2
     assert word in capsys.readouterr().err
+
+
+def test_demo_records_its_tracker_stream_and_export_places_the_wrist_from_it(demo, tmp_path, capsys):
+    """The demo's MCAP carries the raw tracker samples as ``fsglove record`` does, and how the session aligned
+    them; ``fsglove export`` of it places every wrist where the live session did."""
+    from fsglove_exporters.mcap_reader import Recording
+
+    out, summary = demo
+    take = out / "demo_right.mcap"
+    recording = Recording(take)
+    poses = list(recording.tracker_poses())
+    frame_times = np.array([f.frame_time_ns for f in recording.glove_frames("right")])
+    pose_times = np.array([p.tracker_time_ns for p in poses])
+    assert {p.body for p in poses} == {"hand"} and np.all(np.diff(pose_times) > 0)  # each sample once, in order
+    meta = recording.metadata()["fsglove.recording"]
+    assert meta["tracker_clock"] == "tracker"
+    assert int(meta["tracker_offset_ns"]) / 1e6 == pytest.approx(summary["hands"]["right"]["tracker_offset_ms"], abs=1e-6)
+    # From before the first frame to its end, also when the exporters' queue dropped frames.
+    offset = int(meta["tracker_offset_ns"])
+    assert pose_times[0] + offset < frame_times[0] and pose_times[-1] + offset > frame_times[-1] - 20_000_000
+    exported = tmp_path / "again.openvr.jsonl"
+    assert main(["export", str(take), "--to", "openvr", "-o", str(exported), "--profile", str(out / "profile_right.json")]) == 0
+    tracked, written = map(int, re.search(r"(\d+) of (\d+) frames tracked", capsys.readouterr().out).groups())
+    assert written == len(frame_times)
+    again, live = _frames(exported), _frames(out / "demo_right.openvr.jsonl")
+    assert sorted(again) == sorted(live)
+    live_tracked = [t for t in live if live[t]["tracked"]]
+    assert tracked == len(live_tracked) > 50 and all(again[t]["tracked"] for t in live_tracked)
+    gap_m = np.array([np.linalg.norm(_wrist(again[t]) - _wrist(live[t])) for t in live_tracked])
+    # Same samples, same clock and offset: the same interpolated wrist, except for a frame the live
+    # path held on the newest sample (≤ 20 ms ahead of it), which the export interpolates.
+    assert np.mean(gap_m < 1e-9) > 0.95 and gap_m.max() < 0.01, (np.mean(gap_m < 1e-9), gap_m.max())
+
+
+def _frames(path):
+    """Frame time → frame of an OpenVR-style JSON lines file."""
+    return {f["time_ns"]: f for f in map(json.loads, path.read_text().splitlines()[1:])}
+
+
+def _wrist(frame):
+    """Wrist position (m) of an OpenVR-style frame (bone 1 is the wrist)."""
+    return np.array(frame["bones"][1]["position"][:3])

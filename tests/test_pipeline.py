@@ -201,3 +201,78 @@ def test_robot_stage_commands_each_retargeted_frame_with_its_time_and_latency_en
     assert out.commands == [({"j0": 1.0}, f.frame_time_ns) for f in given]
     assert report.frames_out == 5 and (report.latency_ns >= 7_000_000).all()
     assert (report.input_latency_ns >= 7_000_000).all()
+
+
+class _FedTracker:
+    """A tracker whose poses are handed to it as the glove frames go by (the ``Tracker`` interface)."""
+
+    def __init__(self):
+        import queue
+
+        self.queue = queue.Queue()
+
+    def poses(self):
+        while (pose := self.queue.get()) is not None:
+            yield pose
+
+    def close(self):
+        self.queue.put(None)
+
+
+def _tracked_run(n_frames: int, sink: ListSink, sink_queue: int):
+    """``n_frames`` glove frames at 100 Hz and a 240 Hz tracker from 1 s before them, through ``TrackerStage(record=True)``.
+
+    Before each frame is taken, the tracker's samples up to its time have reached the aligner
+    (as live, where samples arrive between frames), so the run is deterministic.
+    """
+    import numpy as np
+
+    from fsglove_sdk.datamodel import RigidBodyPose
+    from fsglove_sdk.pipeline import TrackerStage
+    from fsglove_sdk.tracking import PoseAligner
+
+    glove = frames(n_frames, t0=10_000_000_000)
+    t = range(glove[0].frame_time_ns - 1_000_000_000, glove[-1].frame_time_ns + 1, 4_166_667)
+    poses = [RigidBodyPose("hand", ti, ti, np.array([ti * 1e-10, 0.0, 0.0]), np.array([1.0, 0, 0, 0])) for ti in t]
+    tracker = _FedTracker()
+    aligner = PoseAligner(tracker, body="hand")
+
+    def fed():
+        k = 0
+        for frame in glove:
+            while k < len(poses) and poses[k].host_time_ns <= frame.frame_time_ns:
+                tracker.queue.put(poses[k])
+                k += 1
+            deadline = time.monotonic() + 5.0
+            while len(aligner.received) < k and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            yield frame
+
+    try:
+        report = Pipeline([TrackerStage(aligner, record=True)], [sink], sink_queue=sink_queue).run(fed())
+    finally:
+        aligner.close()
+    return glove, poses, report
+
+
+def test_recorded_tracker_samples_reach_a_recorder_once_each_in_order():
+    sink = ListSink()
+    glove, poses, report = _tracked_run(50, sink, sink_queue=512)
+    got = [p for item in sink.items for p in item.tracker_samples]
+    # From RECORD_LEAD_S (0.5 s) before the first frame; every later sample once, in order.
+    first = next(k for k, p in enumerate(poses) if p.host_time_ns >= glove[0].frame_time_ns - 500_000_000)
+    assert got == poses[first:] and report.sink_dropped["ListSink"] == 0
+    assert all(item.tracker_pose is not None for item in sink.items)
+    # Live, each frame carries what arrived since the frame before it (a 240 Hz tracker: 2 or 3 samples).
+    assert {len(item.tracker_samples) for item in sink.items[1:]} <= {2, 3}
+
+
+def test_a_recorder_that_falls_behind_loses_frames_but_not_tracker_samples():
+    sink = ListSink(delay_s=0.005)
+    glove, poses, report = _tracked_run(200, sink, sink_queue=3)
+    assert report.sink_dropped["ListSink"] > 50  # it fell behind: most frames were dropped
+    got = [p for item in sink.items for p in item.tracker_samples]
+    first = next(k for k, p in enumerate(poses) if p.host_time_ns >= glove[0].frame_time_ns - 500_000_000)
+    # The dropped frames' samples went on with the next frame it wrote: none lost, none twice, in order.
+    assert got == poses[first:]
+    assert len(sink.items) + report.sink_dropped["ListSink"] == 200

@@ -5,8 +5,11 @@ The recording's glove frames run through ``HandTracker`` with the profile given 
 named by ``--to`` (``bvh``, ``openvr``, ``mcap`` or any installed one).
 
 Tracker samples recorded with the take place the wrist: each hand's frames get
-the dorsal tracker pose at their time (interpolated on the host clock the recorder
-stamped both with), the same alignment the live path uses. ``--tracker-body``
+the dorsal tracker pose at their time, interpolated on the host clock the recorder
+stamped both with (``fsglove record``), or on the tracker's own clock with the offset
+the live session estimated when the recording says so (``tracker_clock`` and
+``tracker_offset_ns`` in its ``fsglove.recording`` metadata, as the demo writes them):
+the alignment the live path used. ``--tracker-body``
 picks the rigid body per hand when the take holds several; ``--no-tracker``
 ignores them. MCAP output keeps every tracker sample up to the last exported frame
 time, also those the recorder wrote after the last glove frame.
@@ -96,13 +99,29 @@ def tracker_bodies(specs: list[str], recorded: list[str]) -> dict[str | None, st
     return out
 
 
-def tracker_buffers(poses: list, bodies: dict[str | None, str]) -> dict[str | None, object]:
-    """One ``PoseBuffer`` per ``bodies`` entry holding every recorded sample of that body (host clock)."""
+def tracker_alignment(metadata: dict[str, dict[str, str]], source: object) -> tuple[str, int]:
+    """``(clock, offset_ns)`` the recording's tracker samples are aligned on: ``("host", 0)`` unless its
+    ``fsglove.recording`` metadata names ``tracker_clock`` (``host`` or ``tracker``) and ``tracker_offset_ns``."""
+    from fsglove_sdk.cli.main import CliError
+
+    meta = metadata.get("fsglove.recording", {})
+    clock = meta.get("tracker_clock", "host")
+    if clock not in ("host", "tracker"):
+        raise CliError(f"{source}: metadata tracker_clock {clock!r} is neither 'host' nor 'tracker'")
+    try:
+        offset_ns = int(meta.get("tracker_offset_ns", "0"))
+    except ValueError:
+        raise CliError(f"{source}: metadata tracker_offset_ns {meta['tracker_offset_ns']!r} is not an integer (ns)") from None
+    return clock, offset_ns
+
+
+def tracker_buffers(poses: list, bodies: dict[str | None, str], clock: str = "host", offset_ns: int = 0) -> dict[str | None, object]:
+    """One ``PoseBuffer`` per ``bodies`` entry holding every recorded sample of that body (on ``clock``, glove = pose + ``offset_ns``)."""
     from fsglove_sdk.tracking import PoseBuffer
 
     out = {}
     for key, body in bodies.items():
-        buffer = PoseBuffer(body, clock="host", capacity=max(len(poses), 1))
+        buffer = PoseBuffer(body, clock=clock, offset_ns=offset_ns, capacity=max(len(poses), 1))
         for pose in poses:
             buffer.add(pose)
         out[key] = buffer
@@ -141,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
     profiles = {**stored, **given}
     try:
         recorded_poses = [] if args.no_tracker else list(recording.tracker_poses())
+        clock, offset_ns = tracker_alignment(recording.metadata(), args.recording) if recorded_poses else ("host", 0)
     except RecordingError as exc:
         raise CliError(str(exc)) from None
     recorded_bodies = sorted({p.body for p in recorded_poses})
@@ -148,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     if recorded_poses and not bodies:
         raise CliError(f"{args.recording}: tracker samples of several bodies ({', '.join(recorded_bodies)}); "
                        "pass --tracker-body [HAND=]BODY or --no-tracker")  # fmt: skip
-    buffers = tracker_buffers(recorded_poses, bodies)
+    buffers = tracker_buffers(recorded_poses, bodies, clock, offset_ns)
     tracked = 0
     last_time_ns: int | None = None
     if recording.truncated:

@@ -161,3 +161,17 @@ def test_live_senders_are_not_file_formats(tracked_take, tmp_path, capsys):
     path = tracked_take[0]
     assert main(["export", str(path), "--to", "vmc", "-o", str(tmp_path / "x")]) == 2
     assert "a live sender, not a file format; use 'fsglove stream --vmc'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("meta, word", [({"tracker_clock": "gps"}, "tracker_clock 'gps'"),
+                                        ({"tracker_clock": "tracker", "tracker_offset_ns": "5ms"}, "tracker_offset_ns '5ms'")])  # fmt: skip
+def test_bad_tracker_alignment_metadata_is_named(tmp_path, sim_right, capsys, meta, word):
+    path = tmp_path / "take.mcap"
+    frames = sim_right.frames[:20]
+    with McapExporter(str(path), {"profiles": [sim_right.profile], "metadata": meta}) as ex:
+        for pose in _tracker_poses(frames[0].frame_time_ns, frames[-1].frame_time_ns):
+            ex.write(pose)
+        for f in frames:
+            ex.write(f)
+    assert main(["export", str(path), "--to", "openvr", "-o", str(tmp_path / "h.jsonl")]) == 2  # a usage error
+    assert word in capsys.readouterr().err
