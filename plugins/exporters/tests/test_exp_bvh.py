@@ -99,3 +99,80 @@ def test_bad_options_and_mixed_hands_are_refused(tmp_path, frames_right, frames_
         ex.write(frames_left[0])
     ex.close()
     assert Bvh((tmp_path / "b.bvh").read_text()).nframes == 1
+
+
+def _channel_rotation(doc, frame, name):
+    """A joint's rotation of one frame from its channels, by the textbook BVH rule (independent of the exporter)."""
+    R = np.eye(3)
+    for ch, v in zip(doc.joint_channels(name), doc.frame_joint_channels(frame, name, doc.joint_channels(name))):
+        if ch.endswith("rotation"):
+            R = R @ _axis(ch[0], float(v))
+    return R
+
+
+@pytest.mark.parametrize("order", ["ZXY", "XYZ"])
+def test_a_jittery_take_is_resampled_to_a_fixed_rate(tmp_path, frames_right, order):
+    from dataclasses import replace
+
+    from fsglove_sdk.rotations import axis_angle_to_quat, quat_slerp, quat_to_matrix
+
+    # 100 frames stamped 10 ms apart ± up to 3 ms (a host clock on a busy machine); first and last on the grid.
+    rng = np.random.default_rng(11)
+    t0 = frames_right[0].frame_time_ns
+    n = len(frames_right)
+    times = t0 + 10_000_000 * np.arange(n) + np.concatenate([[0], rng.integers(-3_000_000, 3_000_001, n - 2), [0]])
+    take = [replace(f, frame_time_ns=int(t)) for f, t in zip(frames_right, times)]
+    path = tmp_path / "j.bvh"
+    ex = BvhExporter(str(path), {"rotation_order": order})
+    ex.write_all(take)
+    assert ex.resampled
+    doc = Bvh(path.read_text())  # the independent parser
+    # As many frames as came in, at the mean interval: instants t0 + 10 ms · k, the last at the last frame.
+    assert doc.nframes == n and doc.frame_time == pytest.approx(0.01, abs=1e-12)
+    names = mixamo_joint_names(take[0].hand)
+    q_src = axis_angle_to_quat(np.array([f.pose for f in take]))
+    p_src = np.array([f.world_p_wrist for f in take])
+    worst_rot, worst_pos = 0.0, 0.0
+    for k in range(n):
+        t = t0 + 10_000_000 * k
+        i = min(np.searchsorted(times, t, side="right") - 1, n - 2)
+        a = (t - times[i]) / (times[i + 1] - times[i])
+        # The source frames around the instant: slerp of each local rotation, lerp of the wrist.
+        expected_R = quat_to_matrix(quat_slerp(q_src[i], q_src[i + 1], np.full(16, a)))
+        for j, name in enumerate(names):
+            worst_rot = max(worst_rot, np.abs(_channel_rotation(doc, k, name) - expected_R[j]).max())
+        position = doc.frame_joint_channels(k, names[0], ["Xposition", "Yposition", "Zposition"])
+        worst_pos = max(worst_pos, np.abs(np.array(position, dtype=float) - (p_src[i] + a * (p_src[i + 1] - p_src[i]))).max())
+    # The file keeps 6 decimals of a degree (≤ 1e-8 rad a channel) and 8 of a metre, read twice (source and result).
+    assert worst_rot < 1e-7 and worst_pos < 2e-8, (worst_rot, worst_pos)
+    # The joints moved between the instants and their neighbours: resampling changed what a plain relabel would show.
+    plain = tmp_path / "plain.bvh"
+    BvhExporter(str(plain), {"rotation_order": order, "resample": "never"}).write_all(take)
+    relabelled = Bvh(plain.read_text())
+    differs = max(np.abs(_channel_rotation(relabelled, k, names[4]) - _channel_rotation(doc, k, names[4])).max() for k in range(n))
+    assert differs > 1e-4
+
+
+def test_an_even_take_is_written_as_it_came(tmp_path, frames_right):
+    path = tmp_path / "even.bvh"
+    ex = BvhExporter(str(path))
+    ex.write_all(frames_right[:40])
+    assert not ex.resampled and not ex.jittery()
+    with pytest.raises(ValueError, match="resample must be one of auto, always, never"):
+        BvhExporter(str(tmp_path / "x.bvh"), {"resample": "sometimes"})
+
+
+def test_a_long_frame_time_never_runs_into_the_first_frame(tmp_path, frames_right):
+    """A mean interval such as 9.99999991 ms needs 13 characters at 9 digits: the header keeps room for it."""
+    from dataclasses import replace
+
+    t0 = frames_right[0].frame_time_ns
+    times = [t0 + 10_000_000 * i for i in range(100)] + [t0 + 999_999_991]
+    take = [replace(frames_right[i % len(frames_right)], frame_time_ns=t) for i, t in enumerate(times)]
+    path = tmp_path / "long.bvh"
+    BvhExporter(str(path), {"resample": "never"}).write_all(take)
+    doc = Bvh(path.read_text())
+    assert doc.nframes == 101 and doc.frame_time == pytest.approx(0.00999999991, abs=1e-15)
+    root = doc.get_joints_names()[0]
+    first = [float(doc.frame_joint_channel(0, root, c)) for c in ("Xposition", "Yposition", "Zposition")]
+    np.testing.assert_allclose(first, take[0].world_p_wrist, atol=1e-8)
