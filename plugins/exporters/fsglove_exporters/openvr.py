@@ -10,6 +10,12 @@ origin; each finger's metacarpal (``*Finger0``) starts at the wrist joint and
 turns with the palm; ``Aux_*`` bones are children of Root holding the distal
 bone of each finger in root space.
 
+Option ``axes="steamvr"`` gives every bone SteamVR's own axes instead
+(``steamvr_axes``: x along the bone, z the flexion axis, the wrist's z toward the
+fingers), so a SteamVR or OpenGloves consumer can pass the bones on as its
+``VRBoneTransform_t`` array without a conversion; positions and the rotations
+between bones follow. Root stays the model world (the tracker's world when tracked).
+
 Validity: each frame carries ``joint_valid`` (16 booleans, MANO joint order) and
 ``bone_valid`` (31 booleans, bone order): False where the rotation rests on a stale
 or missing IMU (the last good rotation is held there), so a consumer can tell
@@ -38,7 +44,8 @@ from fsglove_sdk.plugin_api import Exporter
 from fsglove_sdk.rotations import matrix_to_quat
 
 from fsglove_exporters.models import HandModels
-from fsglove_exporters.skeleton import forward_kinematics, local_rotations
+from fsglove_exporters.skeleton import Skeleton, forward_kinematics, local_rotations
+from fsglove_exporters.steamvr_axes import steamvr_rest_axes
 
 FORMAT = "fsglove-openvr-skeleton"
 FORMAT_VERSION = 1
@@ -59,6 +66,13 @@ BONE_PARENTS = np.array(
     [-1, 0, 1, 2, 3, 4] + [p for base in (6, 11, 16, 21) for p in (1, base, base + 1, base + 2, base + 3)] + [0] * 5
 )
 """Parent bone of each bone (-1 for Root)."""
+
+AXES = {
+    "mano": "MANO model frame; right hand: fingers -x, back of hand +y, thumb +z; left hand mirrored in x",
+    "steamvr": "SteamVR bone axes: x along each bone (right: next bone at -x, left: +x), z the flexion axis; "
+               "wrist z toward the fingers, y toward the thumb; root: the model world",
+}  # fmt: skip
+"""The ``axes`` option's values and what the header says of each."""
 
 _CURL_RANGE = {f: JOINT_LIMITS[list(j), BEND, 1].sum() for f, j in FINGER_JOINTS.items()}
 _CURL_RANGE["thumb"] = JOINT_LIMITS[list(FINGER_JOINTS["thumb"][1:]), BEND, 1].sum()
@@ -160,6 +174,8 @@ class OpenVrExporter(Exporter):
     Options:
         lines: JSON Lines (default: true when the path ends in ``.jsonl``).
         motion_range: ``"without_controller"`` (default) or ``"with_controller"``.
+        axes: ``"mano"`` (default: the model frame's axes for every bone) or ``"steamvr"``
+            (each bone in SteamVR's own bone axes, see ``steamvr_axes``).
         model, mano_dir: Hand model choice (see ``HandModels``).
     """
 
@@ -174,14 +190,18 @@ class OpenVrExporter(Exporter):
         self.motion_range = str(o.get("motion_range", "without_controller"))
         if self.motion_range not in ("without_controller", "with_controller"):
             raise ValueError(f"openvr exporter: motion_range must be 'without_controller' or 'with_controller', got {self.motion_range!r}")
+        self.axes = str(o.get("axes", "mano"))
+        if self.axes not in AXES:
+            raise ValueError(f"openvr exporter: axes must be one of {', '.join(AXES)}, got {self.axes!r}")
         self._models = HandModels(o)
         self._frames_cache: dict[HandSide, np.ndarray] = {}
+        self._axes_cache: dict[int, tuple[Skeleton, np.ndarray]] = {}
         self._file = open(self.path, "w", encoding="utf-8", newline="\n")
         self._count = 0
         self._closed = False
         header = {
             "format": FORMAT, "version": FORMAT_VERSION, "units": "m", "quaternion_order": "wxyz",
-            "axes": "MANO model frame; right hand: fingers -x, back of hand +y, thumb +z; left hand mirrored in x",
+            "axes": AXES[self.axes],
             "bone_names": list(BONE_NAMES), "bone_parents": [int(p) for p in BONE_PARENTS],
         }  # fmt: skip
         if self.lines:
@@ -194,7 +214,10 @@ class OpenVrExporter(Exporter):
         skeleton = self._models.skeleton(frame)
         local = local_rotations(frame.pose)
         world_R, world_p, tips = forward_kinematics(skeleton, local, np.asarray(frame.world_p_wrist, dtype=float))
-        q, p = parent_relative(*bone_world_poses(world_R, world_p, tips))
+        bone_R, bone_p = bone_world_poses(world_R, world_p, tips)
+        if self.axes == "steamvr":
+            bone_R = bone_R @ self._steamvr_axes(skeleton)
+        q, p = parent_relative(bone_R, bone_p)
         frames = self._frames_cache.get(frame.hand)
         if frames is None:
             frames = self._frames_cache[frame.hand] = model_joint_frames(self._models.model(frame.hand))
@@ -215,6 +238,14 @@ class OpenVrExporter(Exporter):
             "skeletal_summary": skeletal_summary(anat, world_p),
             "opengloves": opengloves_block(anat),
         }
+
+    def _steamvr_axes(self, skeleton: Skeleton) -> np.ndarray:
+        """``(31, 3, 3)`` SteamVR axes of ``skeleton``'s bones at rest (computed once per skeleton)."""
+        cached = self._axes_cache.get(id(skeleton))
+        if cached is None or cached[0] is not skeleton:
+            rest = forward_kinematics(skeleton, np.tile(np.eye(3), (16, 1, 1)), skeleton.rest_joints[0])
+            cached = self._axes_cache[id(skeleton)] = (skeleton, steamvr_rest_axes(skeleton.hand, bone_world_poses(*rest)[1]))
+        return cached[1]
 
     def write(self, frame: Any) -> None:
         """Append one ``HandFrame``."""
