@@ -269,6 +269,11 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{args.recording}: no glove frames" + (f" of the {args.hand} hand" if args.hand else "") + " to export")
     if recorded_poses:
         print(f"{tracked} of {written} frames tracked ({len(recorded_poses)} tracker samples of {', '.join(recorded_bodies)})")
+    targets = {str(pending.path): pending.target for pending in outputs}
+    for exporter in exporters.values():
+        if getattr(exporter, "resampled", False):  # BVH: one frame time for the take, so a jittery one is resampled
+            print(f"{targets.get(exporter.path, exporter.path)}: frame intervals jitter; resampled to "
+                  f"{1 / exporter.frame_time_s():.6g} Hz")  # fmt: skip
     for pending in outputs:
         print(f"wrote {pending.target}")
     return 0

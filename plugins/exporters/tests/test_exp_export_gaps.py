@@ -122,7 +122,7 @@ def test_bvh_frame_time_is_the_mean_interval_of_the_take(tmp_path, frames_right)
     assert Bvh(path.read_text()).frame_time == pytest.approx(0.01, abs=1e-9)
 
 
-def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left):
+def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left, capsys):
     path = tmp_path / "both.mcap"
     with McapExporter(str(path), {"profiles": [sim_right.profile, sim_left.profile]}) as ex:
         for i, (a, b) in enumerate(zip(sim_right.frames, sim_left.frames)):
@@ -131,6 +131,10 @@ def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left)
     assert main(["export", str(path), "--to", "bvh", "-o", str(tmp_path / "h.bvh")]) == 0
     rates = [Bvh((tmp_path / f"h_{side}.bvh").read_text()).frame_time for side in ("right", "left")]
     assert rates[0] == rates[1] == pytest.approx(0.01, abs=1e-12)
+    # The right hand's second frame came 3 ms late: its file was resampled, the left one's was not.
+    printed = capsys.readouterr().out
+    assert f"{tmp_path / 'h_right.bvh'}: frame intervals jitter; resampled to 100 Hz" in printed
+    assert "h_left.bvh: frame intervals jitter" not in printed
     assert main(["export", str(path), "--to", "bvh", "--hand", "left", "-o", str(tmp_path / "only.bvh")]) == 0
     assert Bvh((tmp_path / "only.bvh").read_text()).get_joints_names()[0] == "LeftHand"
     assert not (tmp_path / "only_left.bvh").exists()
