@@ -122,7 +122,7 @@ def test_bvh_frame_time_is_the_mean_interval_of_the_take(tmp_path, frames_right)
     assert Bvh(path.read_text()).frame_time == pytest.approx(0.01, abs=1e-9)
 
 
-def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left):
+def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left, capsys):
     path = tmp_path / "both.mcap"
     with McapExporter(str(path), {"profiles": [sim_right.profile, sim_left.profile]}) as ex:
         for i, (a, b) in enumerate(zip(sim_right.frames, sim_left.frames)):
@@ -131,6 +131,10 @@ def test_two_hands_of_one_take_get_one_frame_rate(tmp_path, sim_right, sim_left)
     assert main(["export", str(path), "--to", "bvh", "-o", str(tmp_path / "h.bvh")]) == 0
     rates = [Bvh((tmp_path / f"h_{side}.bvh").read_text()).frame_time for side in ("right", "left")]
     assert rates[0] == rates[1] == pytest.approx(0.01, abs=1e-12)
+    # The right hand's second frame came 3 ms late: its file was resampled, the left one's was not.
+    printed = capsys.readouterr().out
+    assert f"{tmp_path / 'h_right.bvh'}: frame intervals jitter; resampled to 100 Hz" in printed
+    assert "h_left.bvh: frame intervals jitter" not in printed
     assert main(["export", str(path), "--to", "bvh", "--hand", "left", "-o", str(tmp_path / "only.bvh")]) == 0
     assert Bvh((tmp_path / "only.bvh").read_text()).get_joints_names()[0] == "LeftHand"
     assert not (tmp_path / "only_left.bvh").exists()
@@ -161,3 +165,17 @@ def test_live_senders_are_not_file_formats(tracked_take, tmp_path, capsys):
     path = tracked_take[0]
     assert main(["export", str(path), "--to", "vmc", "-o", str(tmp_path / "x")]) == 2
     assert "a live sender, not a file format; use 'fsglove stream --vmc'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("meta, word", [({"tracker_clock": "gps"}, "tracker_clock 'gps'"),
+                                        ({"tracker_clock": "tracker", "tracker_offset_ns": "5ms"}, "tracker_offset_ns '5ms'")])  # fmt: skip
+def test_bad_tracker_alignment_metadata_is_named(tmp_path, sim_right, capsys, meta, word):
+    path = tmp_path / "take.mcap"
+    frames = sim_right.frames[:20]
+    with McapExporter(str(path), {"profiles": [sim_right.profile], "metadata": meta}) as ex:
+        for pose in _tracker_poses(frames[0].frame_time_ns, frames[-1].frame_time_ns):
+            ex.write(pose)
+        for f in frames:
+            ex.write(f)
+    assert main(["export", str(path), "--to", "openvr", "-o", str(tmp_path / "h.jsonl")]) == 2  # a usage error
+    assert word in capsys.readouterr().err
