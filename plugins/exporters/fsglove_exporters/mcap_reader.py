@@ -32,11 +32,12 @@ from fsglove_exporters.codec import (
     decode_rigid_body,
     loads,
 )
-from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX
+from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX, topic_for
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
 _OP_CHUNK = 0x06
+_OP_METADATA = 0x0C
 _OP_DATA_END = 0x0F
 _RECORD_HEADER = struct.Struct("<BQ")
 _DECODERS = {GLOVE_FRAME_SCHEMA_NAME: decode_glove_frame, RIGID_BODY_SCHEMA_NAME: decode_rigid_body,
@@ -213,10 +214,34 @@ class Recording:
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name."""
         if self._metadata is None:
-            from mcap.records import Metadata
-
-            self._metadata = {r.name: dict(r.metadata) for r in self.records() if isinstance(r, Metadata)}
+            self._metadata = {r.name: dict(r.metadata) for r in self._metadata_records()}
         return self._metadata
+
+    def _metadata_records(self) -> Iterator[Any]:
+        """The data section's Metadata records, read from the record framing alone.
+
+        MCAP never puts Metadata inside a chunk, so chunks are stepped over unopened: the
+        profiles of a long recording cost a walk of its record headers, not a decompression of
+        every message (the message walks open the chunks, check their CRCs and list damage).
+        """
+        with open(self.path, "rb") as f:
+            pos = len(MAGIC)
+            while pos + _RECORD_HEADER.size <= self.complete_bytes:
+                f.seek(pos)
+                header = f.read(_RECORD_HEADER.size)
+                opcode, length = _RECORD_HEADER.unpack(header)
+                if opcode == _OP_METADATA:
+                    raw = header + f.read(length)
+                    try:
+                        record = _parse_record(raw)
+                    except Exception as exc:  # any decoding failure of the mcap library is damage in the file
+                        self._damaged(pos, f"{type(exc).__name__}: {exc}")
+                        break  # the framing itself may be wrong: nothing after it can be trusted
+                    if record is not None:
+                        yield record
+                pos += _RECORD_HEADER.size + length
+                if opcode in (_OP_DATA_END, _OP_FOOTER):
+                    break
 
     def profiles(self) -> dict[HandSide, CalibrationProfile]:
         """Calibration profiles stored in the file, by hand."""
@@ -235,9 +260,15 @@ class Recording:
         return out
 
     def glove_frames(self, hand: HandSide | str | None = None) -> Iterator[GloveFrame]:
-        """Raw glove frames (one hand, or all in file order)."""
-        for m in self.messages():
-            if isinstance(m.value, GloveFrame) and (hand is None or m.value.hand is HandSide.parse(hand)):
+        """Raw glove frames (one hand, or all in file order).
+
+        One hand's frames are read from its own topic (``/glove/<hand>/imu``): the other hand's
+        messages are left undecoded, which halves the decoding of a two-hand recording.
+        """
+        side = None if hand is None else HandSide.parse(hand)
+        topics = None if side is None else {topic_for("imu", side.value)}
+        for m in self.messages(topics):
+            if isinstance(m.value, GloveFrame) and (side is None or m.value.hand is side):
                 yield m.value
 
     def tracker_poses(self) -> Iterator[RigidBodyPose]:

@@ -204,3 +204,32 @@ def test_a_message_with_an_impossible_number_is_skipped_not_a_crash(tmp_path, si
     assert len(reasons) == 2 and "too large for a float" in reasons[0] and "nested too deeply" in reasons[1]
     with pytest.raises(RecordingError, match="too large for a float"):
         list(Recording(path, strict=True).messages())
+
+
+def test_one_hands_frames_leave_the_other_hands_messages_undecoded(tmp_path, sim_right, sim_left):
+    import json
+
+    from mcap.writer import Writer
+
+    from fsglove_exporters.codec import GLOVE_FRAME_SCHEMA, GLOVE_FRAME_SCHEMA_NAME, dumps, encode_glove_frame
+    from fsglove_exporters.mcap_writer import PROFILE_METADATA_PREFIX
+
+    path = tmp_path / "two.mcap"
+    with open(path, "wb") as fh:
+        writer = Writer(fh, chunk_size=4096)
+        writer.start()
+        writer.add_metadata(PROFILE_METADATA_PREFIX + "right", {"profile": json.dumps(sim_right.profile.to_dict())})
+        schema = writer.register_schema(GLOVE_FRAME_SCHEMA_NAME, "jsonschema", json.dumps(GLOVE_FRAME_SCHEMA).encode())
+        right = writer.register_channel("/glove/right/imu", "json", schema)
+        left = writer.register_channel("/glove/left/imu", "json", schema)
+        for i, (fr, fl) in enumerate(zip(sim_right.frames[:20], sim_left.frames[:20])):
+            writer.add_message(right, log_time=i, data=dumps(encode_glove_frame(fr)), publish_time=i, sequence=i)
+            writer.add_message(left, log_time=i, data=b"{not json", publish_time=i, sequence=i)  # every left message is bad
+        writer.add_metadata(PROFILE_METADATA_PREFIX + "left", {"profile": json.dumps(sim_left.profile.to_dict())})
+        writer.finish()
+    recording = Recording(path)
+    assert set(recording.profiles()) == {sim_right.profile.hand, sim_left.profile.hand}  # metadata after the chunks too
+    assert [f.seq for f in recording.glove_frames("right")] == [f.seq for f in sim_right.frames[:20]]
+    assert recording.skipped_messages == []  # the left hand's messages were never decoded
+    assert list(recording.glove_frames("left")) == [] and len(recording.skipped_messages) == 20
+    assert len(list(Recording(path).glove_frames())) == 20  # all hands: the bad ones are skipped and counted
