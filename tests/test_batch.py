@@ -125,6 +125,40 @@ def test_batch_outputs_match_the_one_process_path_and_a_broken_file_fails_alone(
     assert json.loads((out / "summary.json").read_text())["status"] == {"done": 4, "failed": 1}
 
 
+def test_qa_table_as_parquet_reads_back_like_the_csv(archive: Path, tmp_path: Path, local_engine) -> None:
+    import csv
+
+    pq = pytest.importorskip("pyarrow.parquet")
+    d = tmp_path / "arch"
+    d.mkdir()
+    for name in ("take1.mcap", "broken.mcap"):
+        (d / name).write_bytes((archive / name).read_bytes())
+    out = tmp_path / "out"
+    report = run_batch([str(d)], out, ["openvr"], ["leap_left"], local_engine, qa_formats=("csv", "parquet"))
+    assert sorted(report.done) == ["take1/left", "take1/right"] and report.failed == ["broken/recording"]
+    table = pq.read_table(out / "qa.parquet")
+    with open(out / "qa.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert table.column_names == list(rows[0])
+    assert table.num_rows == len(rows) == 3
+    assert str(table.schema.field("frames").type) == "int64" and str(table.schema.field("truncated").type) == "bool"
+    assert str(table.schema.field("leap_left_tip_err_mm").type) == "double"
+    cols = table.to_pydict()
+    for i, row in enumerate(rows):
+        for name, text in row.items():
+            value = cols[name][i]
+            if text == "":
+                assert value in (None, ""), (name, value)
+            elif isinstance(value, float):
+                assert value == pytest.approx(float(text), rel=1e-5), name
+            else:
+                assert str(value) == text, name
+    broken = cols["recording"].index(str(d / "broken.mcap"))
+    assert cols["status"][broken] == "failed" and "not an MCAP file" in cols["error"][broken] and cols["frames"][broken] is None
+    with pytest.raises(ValueError, match="expected csv and/or parquet, got \\['xlsx'\\]"):
+        run_batch([str(d)], out, ["openvr"], [], local_engine, qa_formats=("xlsx",))
+
+
 def test_rerun_skips_done_redoes_changed_and_retries_failed_on_request(archive: Path, tmp_path: Path, local_engine) -> None:
     d = tmp_path / "arch"
     d.mkdir()
@@ -252,6 +286,9 @@ def test_cli_refuses_bad_options(tmp_path: Path) -> None:
     assert run.returncode == 2 and "nosuchformat" in run.stderr
     run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "nothing to make" in run.stderr
+    run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--to", "bvh", "--qa-format", "csv,xlsx", "--out", str(tmp_path / "o")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 2 and "--qa-format: expected csv and/or parquet, got ['xlsx']" in run.stderr
 
 
 def test_an_existing_cluster_by_address(archive: Path, tmp_path: Path) -> None:

@@ -1,7 +1,7 @@
 """Per-recording quality figures of a batch: stream health, calibration residuals, robot-side metrics.
 
-One flat row per (recording, hand) so the table loads into any spreadsheet or dataframe;
-``summary`` aggregates the rows. Gaps are read from frame times: an interval longer than
+One flat row per (recording, hand) so the table loads into any spreadsheet or dataframe, as CSV
+(``table_csv``) or Parquet (``write_table_parquet``, with pyarrow); ``summary`` aggregates the rows. Gaps are read from frame times: an interval longer than
 ``GAP_FACTOR`` × the median interval is a gap of that interval less one period.
 """
 
@@ -87,13 +87,22 @@ def robot_qa(robot: str, metrics: Mapping[str, Any], held_frames: int) -> dict[s
     return row
 
 
-def table_csv(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows as CSV text: ``recording``, ``hand``, ``status`` first, then every other column in first-seen order."""
+QA_FORMATS = ("csv", "parquet")
+
+
+def table_columns(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Column order of the QA table: ``recording``, ``hand``, ``status``, ``error``, then every other column in first-seen order."""
     columns: dict[str, None] = dict.fromkeys(("recording", "hand", "status", "error"))
     for row in rows:
         columns.update(dict.fromkeys(row))
+    return list(columns)
+
+
+def table_csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The rows as CSV text (``table_columns`` order; a missing or NaN cell is empty)."""
+    columns = table_columns(rows)
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     for row in rows:
         writer.writerow({k: _cell(row.get(k, "")) for k in columns})
@@ -103,6 +112,46 @@ def table_csv(rows: Sequence[Mapping[str, Any]]) -> str:
 def _cell(v: Any) -> Any:
     if isinstance(v, float):
         return "" if math.isnan(v) else f"{v:.6g}"
+    return v
+
+
+def parquet_available() -> bool:
+    """True when pyarrow (the Parquet writer) imports."""
+    try:
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_table_parquet(rows: Sequence[Mapping[str, Any]], path: str) -> None:
+    """The rows as a Parquet file at ``path`` (``table_columns`` order, full float precision).
+
+    Column types come from the values: ``recording``/``hand``/``status``/``error`` are strings,
+    counts int64, figures float64, ``truncated`` bool; a cell a row lacks (a failed task has no
+    figures) or a NaN is null. ``ImportError`` naming the extra when pyarrow is not installed.
+    """
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ImportError("the Parquet QA table needs pyarrow: pip install 'fsglove-sdk[batch]'") from None
+    columns = table_columns(rows)
+    data = {c: [_parquet_cell(row.get(c)) for row in rows] for c in columns}
+    for c in ("recording", "hand", "status", "error"):
+        data[c] = ["" if v is None else str(v) for v in data[c]]
+    arrays = {}
+    for c, values in data.items():
+        # A column of ints and floats (a figure that came out whole in one row) is float64, not an error.
+        if any(isinstance(v, float) for v in values) and all(v is None or isinstance(v, (int, float)) for v in values):
+            values = [None if v is None else float(v) for v in values]
+        arrays[c] = pa.array(values)
+    pq.write_table(pa.table(arrays), path)
+
+
+def _parquet_cell(v: Any) -> Any:
+    if isinstance(v, float) and math.isnan(v):
+        return None
     return v
 
 

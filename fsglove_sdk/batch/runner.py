@@ -2,7 +2,7 @@
 
 Flow: expand the inputs → (re)plan recordings whose fingerprint (size, modification time / ETag)
 changed, as tasks → one conversion task per hand to be done → record each result in the manifest
-as it arrives → write the QA table (``qa.csv``) and ``summary.json``. At most ``engine.slots``
+as it arrives → write the QA table (``qa.csv`` and/or ``qa.parquet``) and ``summary.json``. At most ``engine.slots``
 tasks are in flight, which bounds the driver's and the cluster's memory whatever the archive size.
 """
 
@@ -23,9 +23,10 @@ from fsglove_sdk import __version__
 from fsglove_sdk.batch import tasks as task_fns
 from fsglove_sdk.batch.inputs import DRIVER_ONLY_PROTOCOLS, LocalCopy, expand_inputs, protocol_of
 from fsglove_sdk.batch.manifest import Manifest, params_hash
-from fsglove_sdk.batch.qa import summary, table_csv
+from fsglove_sdk.batch.qa import QA_FORMATS, parquet_available, summary, table_csv, write_table_parquet
 
 QA_TABLE = "qa.csv"
+QA_PARQUET = "qa.parquet"
 SUMMARY = "summary.json"
 STAGING_DIR = ".staging"
 LOCK_FILE = ".batch.lock"
@@ -119,13 +120,20 @@ def run_batch(
     hands: Sequence[str] = ("right", "left"),
     retry_failed: bool = False,
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
+    qa_formats: Sequence[str] = ("csv",),
 ) -> BatchReport:
     """Convert every recording of ``inputs`` into ``out_dir`` on ``engine`` (see the module docstring).
 
     ``on_event(kind, info)`` is called with ``"total"`` (``{"tasks": n}`` as planning finds work)
     and ``"task"`` (the manifest entry of a task just finished), e.g. for a progress bar.
-    ``BatchBusy`` when another batch is writing ``out_dir``.
+    ``qa_formats``: the QA table as ``csv`` (``qa.csv``) and/or ``parquet`` (``qa.parquet``, needs pyarrow).
+    ``BatchBusy`` when another batch is writing ``out_dir``; ``ValueError`` for an unknown QA format,
+    ``ImportError`` for Parquet without pyarrow (both before any work).
     """
+    if bad := [f for f in qa_formats if f not in QA_FORMATS] or not qa_formats:
+        raise ValueError(f"QA table format: expected {' and/or '.join(QA_FORMATS)}, got {bad or list(qa_formats)}")
+    if "parquet" in qa_formats and not parquet_available():
+        raise ImportError("the Parquet QA table needs pyarrow: pip install 'fsglove-sdk[batch]'")
     start = time.perf_counter()
     out = os.path.abspath(os.fspath(out_dir))
     os.makedirs(out, exist_ok=True)
@@ -136,12 +144,13 @@ def run_batch(
         lock.close()
         raise BatchBusy(f"{out}: another batch is writing this folder") from None
     try:
-        return _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event or (lambda k, i: None), start)
+        return _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event or (lambda k, i: None), start,
+                    qa_formats)  # fmt: skip
     finally:
         lock.close()
 
 
-def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, start) -> BatchReport:
+def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, start, qa_formats) -> BatchReport:
     report = BatchReport()
     urls = expand_inputs(inputs)
     names = recording_names(urls)
@@ -251,7 +260,12 @@ def _run(inputs, out, formats, robots, engine, hands, retry_failed, on_event, st
                              **{k: v for k, v in (t.get("qa") or {}).items() if k not in ("recording", "hand")},
                              "seconds": t.get("seconds")})  # fmt: skip
     report.summary = summary(rows)
-    _write_atomic(os.path.join(out, QA_TABLE), table_csv(rows))
+    if "csv" in qa_formats:
+        _write_atomic(os.path.join(out, QA_TABLE), table_csv(rows))
+    if "parquet" in qa_formats:
+        tmp = os.path.join(out, f".{QA_PARQUET}.partial-{os.getpid()}")
+        write_table_parquet(rows, tmp)
+        os.replace(tmp, os.path.join(out, QA_PARQUET))
     _write_atomic(os.path.join(out, SUMMARY), json.dumps(_finite(report.summary), indent=1) + "\n")
     report.wall_s = time.perf_counter() - start
     return report

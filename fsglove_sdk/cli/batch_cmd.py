@@ -2,7 +2,7 @@
 
 Outputs go to ``--out``: ``<name>/<name>_<hand>.<format>`` per exporter, ``<name>_<hand>_<robot>.npz``
 per robot, the manifest ``batch-manifest.json`` (what is done, with which input hash and
-parameters, or why it failed), the QA table ``qa.csv`` and ``summary.json``. Running it again
+parameters, or why it failed), the QA table ``qa.csv`` (and/or ``qa.parquet``, ``--qa-format``) and ``summary.json``. Running it again
 skips what is done and redoes what changed; failed tasks stay failed unless ``--retry-failed``.
 """
 
@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes (local engine / local Ray cluster; default: the CPUs here); with --address, "
                    "the most tasks in flight")  # fmt: skip
+    p.add_argument("--qa-format", default="csv", help="QA table formats, comma separated: csv (qa.csv), parquet (qa.parquet, "
+                   "needs pyarrow); default csv")  # fmt: skip
     p.add_argument("--retry-failed", action="store_true", help="run tasks that failed before again")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -48,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.batch.engine import EngineError, default_workers, make_engine
     from fsglove_sdk.batch.inputs import InputError, expand_inputs, read_list_file
     from fsglove_sdk.batch.manifest import ManifestError
+    from fsglove_sdk.batch.qa import QA_FORMATS, parquet_available
     from fsglove_sdk.batch.runner import BatchBusy, run_batch
     from fsglove_sdk.cli.main import CliError, CommandFailed
     from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS
@@ -58,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("nothing to make: give --to FORMATS and/or --robot ROBOTS")
     if bad := [h for h in hands if h not in ("right", "left")] or not hands:
         raise CliError(f"--hands: expected right and/or left, got {bad or args.hands!r}")
+    qa_formats = _names(args.qa_format)
+    if bad := [f for f in qa_formats if f not in QA_FORMATS] or not qa_formats:
+        raise CliError(f"--qa-format: expected csv and/or parquet, got {bad or args.qa_format!r}")
+    if "parquet" in qa_formats and not parquet_available():
+        raise CliError("--qa-format parquet needs pyarrow: pip install 'fsglove-sdk[batch]'")
     if args.workers < 0:
         raise CliError(f"--workers must be ≥ 0, got {args.workers}")
     try:
@@ -93,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
                 note = f"{info.get('seconds', 0.0):.1f} s" if status == "done" else info.get("error", "")
                 bar.console.print(f"{status:6} {info['key']}  {note}", markup=False, highlight=False)
 
-            report = run_batch(specs, args.out, formats, robots, engine, hands, args.retry_failed, on_event)
+            report = run_batch(specs, args.out, formats, robots, engine, hands, args.retry_failed, on_event, qa_formats)
     except (InputError, ManifestError, BatchBusy) as exc:
         raise CliError(str(exc)) from None
     finally:
@@ -101,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     s = report.summary
     print(f"{len(report.done)} done, {len(report.failed)} failed, {len(report.skipped)} skipped (already done or failed before) "
           f"in {report.wall_s:.1f} s; {s.get('hours', 0.0):.3f} h of recordings, {s.get('frames', 0)} frames; "
-          f"QA in {args.out}/qa.csv")  # fmt: skip
+          f"QA in {', '.join(f'{args.out}/qa.{f}' for f in qa_formats)}")  # fmt: skip
     if report.failed:
         print(f"failed: {', '.join(report.failed)} (errors in {args.out}/batch-manifest.json; --retry-failed runs them again)")
         return 1
