@@ -194,6 +194,67 @@ def test_memory_urls_are_staged_by_the_driver(archive: Path, tmp_path: Path, loc
     assert not list((out / ".staging").iterdir())
 
 
+@pytest.fixture
+def http_archive(archive: Path, tmp_path: Path):
+    """``(base URL, folder)``: two recordings served by a real ``http.server`` on loopback."""
+    import functools
+    import http.server
+    import threading
+
+    pytest.importorskip("aiohttp")  # fsspec's HTTP file system runs on it
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+    class Server(http.server.ThreadingHTTPServer):
+        def handle_error(self, request, client_address) -> None:
+            # fsspec reads a file's size from a GET's headers and hangs up: the body's broken pipe is expected.
+            if not isinstance(sys.exc_info()[1], (BrokenPipeError, ConnectionResetError)):
+                super().handle_error(request, client_address)
+
+    d = tmp_path / "served"
+    d.mkdir()
+    for name in ("take0.mcap", "take1.mcap"):
+        (d / name).write_bytes((archive / name).read_bytes())
+    server = Server(("127.0.0.1", 0), functools.partial(Handler, directory=str(d)))
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}", d
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(10)
+
+
+def test_an_http_archive_is_read_by_the_workers_and_its_changes_are_seen(http_archive, tmp_path: Path, local_engine) -> None:
+    base, d = http_archive
+    urls = [f"{base}/take0.mcap", f"{base}/take1.mcap"]
+    assert expand_inputs([f"{base}/*.mcap"]) == urls
+    with pytest.raises(InputError, match="nope.mcap: no such recording"):
+        expand_inputs([f"{base}/nope.mcap"])
+    out = tmp_path / "out"
+    report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"] and report.planned == 2
+    m = _manifest(out)
+    assert sorted(m["inputs"]) == urls
+    assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(d / "take1.mcap"))
+    assert {t["worker"]["pid"] for t in m["tasks"].values()} - {os.getpid()}  # the workers fetched them, not this process
+    with open(out / "take1" / "take1_left.bvh") as f:
+        assert Bvh(f.read()).nframes == 100
+    assert not (out / ".staging").exists()  # HTTP needs no staging by the driver
+    # A touched file (new Last-Modified, same bytes) is hashed again and found unchanged; new bytes are converted again.
+    stat = (d / "take0.mcap").stat()
+    os.utime(d / "take0.mcap", (stat.st_atime + 100, stat.st_mtime + 100))
+    touched = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert touched.planned == 1 and touched.done == [] and len(touched.skipped) == 4
+    write_sim_recording(d / "take1.mcap", duration_s=0.5, seed=8)
+    changed = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert changed.planned == 1 and sorted(changed.done) == ["take1/left", "take1/right"]
+    assert _manifest(out)["tasks"]["take1/right"]["qa"]["frames"] == 50
+
+
 def _kill_mid_run(args: list[str], out: Path, timeout_s: float) -> set[str]:
     """Start ``fsglove batch``, kill its driver (and its process group) once a task is done; the done keys then."""
     proc = subprocess.Popen([*FSGLOVE, "batch", *args, "--out", str(out), "--quiet"], cwd=ROOT, start_new_session=True,

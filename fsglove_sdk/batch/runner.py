@@ -81,7 +81,8 @@ def _fingerprint(url: str) -> str:
 
     fs, path = fsspec.core.url_to_fs(url)
     info = fs.info(path)
-    keys = ("size", "mtime", "LastModified", "ETag", "etag", "md5Hash", "created")
+    # What each store reports of a change: local mtime, S3 LastModified/ETag, HTTP Last-Modified/ETag, GCS md5Hash.
+    keys = ("size", "mtime", "LastModified", "Last-Modified", "ETag", "etag", "md5Hash", "created")
     return json.dumps({k: str(info[k]) for k in keys if k in info}, sort_keys=True)
 
 
