@@ -1,8 +1,9 @@
 """Per-recording quality figures of a batch: stream health, calibration residuals, robot-side metrics.
 
 One flat row per (recording, hand) so the table loads into any spreadsheet or dataframe, as CSV
-(``table_csv``) or Parquet (``write_table_parquet``, with pyarrow); ``summary`` aggregates the rows. Gaps are read from frame times: an interval longer than
-``GAP_FACTOR`` × the median interval is a gap of that interval less one period.
+(``table_csv``) or Parquet (``write_table_parquet``, with pyarrow); ``summary`` aggregates the
+rows. Gaps are read from frame times: an interval longer than ``GAP_FACTOR`` × the median
+interval is a gap of that interval less one period.
 """
 
 from __future__ import annotations
