@@ -316,11 +316,17 @@ def test_ray_cluster_runs_the_batch_and_a_broken_file_fails_alone(archive: Path,
     pytest.importorskip("ray")
     from fsglove_sdk.batch import RayEngine
 
+    omp_before = os.environ.get("OMP_NUM_THREADS")
     engine = RayEngine(2)
     try:
         report = run_batch([str(archive)], tmp_path / "out", ["bvh"], ["leap_left"], engine)
+        pids = {t["worker"]["pid"] for t in _manifest(tmp_path / "out")["tasks"].values() if t["status"] == "done"}
+        # The workers started with one BLAS/OpenMP thread (their start environment), the driver's is as it was.
+        environs = [Path(f"/proc/{pid}/environ").read_bytes().split(b"\0") for pid in pids]
     finally:
         engine.close()
+    assert environs and all(b"OMP_NUM_THREADS=1" in env for env in environs)
+    assert os.environ.get("OMP_NUM_THREADS") == omp_before
     assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"]
     assert report.failed == ["broken/recording"]
     m = _manifest(tmp_path / "out")

@@ -8,9 +8,10 @@ what killed it. Task functions are plain module-level functions of dicts.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 
@@ -64,8 +65,25 @@ class LocalEngine:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+@contextlib.contextmanager
+def _environment(**values: str) -> Iterator[None]:
+    """``os.environ`` with ``values`` set inside the block and as it was after it."""
+    before = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class RayEngine:
     """Ray tasks, one CPU each, never retried (a failure is recorded, not hidden).
+
+    Workers run with ``OMP_NUM_THREADS=1`` (a local cluster: the driver's value when it has one).
 
     Args:
         workers: CPUs of the local cluster started here; with ``address``, the most tasks in
@@ -83,18 +101,20 @@ class RayEngine:
             raise EngineError("the ray engine needs Ray: pip install 'fsglove-sdk[batch]' (or use --engine local)") from None
         self._ray = ray
         self._remotes: dict[Callable, Any] = {}
-        # One thread per task's BLAS/torch: the cluster's CPUs are the parallelism.
-        env = {"env_vars": {"OMP_NUM_THREADS": "1"}}
         if address and "RAY_AUTH_MODE" not in os.environ and os.path.isfile(os.path.expanduser("~/.ray/auth_token")):
             # A cluster started on this machine or account by Ray ≥ 2.5x authenticates with this token;
             # a joining driver must say so itself.
             os.environ["RAY_AUTH_MODE"] = "token"
         try:
             if address:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
+                # One thread per task's BLAS/torch: the cluster's CPUs are the parallelism.
+                ray.init(address=address, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}}, log_to_driver=False)
             else:
-                ray.init(num_cpus=max(1, int(workers)), include_dashboard=False, log_to_driver=False,
-                         runtime_env=env)  # fmt: skip
+                # The same for a local cluster through the environment its processes inherit: its
+                # prestarted workers then serve the tasks, where a runtime_env starts a second set
+                # (measured: ~6 s before the first result and ~3 CPU-s more per cluster start).
+                with _environment(OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1")):
+                    ray.init(num_cpus=max(1, int(workers)), include_dashboard=False, log_to_driver=False)
         except (ConnectionError, ValueError, RuntimeError) as exc:
             raise EngineError(f"cannot start or reach the Ray cluster at {address or 'a new local cluster'}: {exc}") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
