@@ -117,7 +117,7 @@ def run_once(engine_kind: str, workers: int, archive: Path) -> dict:
     recordings = len({t["input"] for t in tasks.values()})
     return {"workers": workers, "startup_s": startup, "wall_s": report.wall_s, "tasks": n, "recordings": recordings,
             "task_s_mean": sum(report.task_seconds) / n, "cpu_share": task_cpu / sum(report.task_seconds),
-            "overhead_s": (report.wall_s - work) / n if workers == 1 else float("nan"),
+            "overhead_s": (report.wall_s - work) / n if workers == 1 else None,
             "peak_rss_mib": max(w["peak_rss_mib"] for w in report.workers.values()), "worker_processes": len(report.workers),
             "task_cpu_s": task_cpu, "worker_setup_cpu_s": worker_cpu - task_cpu,
             "driver_cpu_s": driver_cpu, "engine_cpu_s": rest_cpu, "busiest_worker_task_cpu_s": makespan(by_worker),
@@ -152,7 +152,7 @@ def main() -> int:
     print(f"engine {args.engine}, {os.cpu_count()} CPUs on this machine")
     print(f"{'workers':>7} {'start s':>8} {'wall s':>8} {'tasks':>5} {'task s':>7} {'overhead s':>10} {'CPU/wall':>8} {'peak RSS MiB/worker':>19} {'load 1-min':>11}")
     for r in rows:
-        print(f"{r['workers']:>7} {r['startup_s']:>8.1f} {r['wall_s']:>8.1f} {r['tasks']:>5} {r['task_s_mean']:>7.2f} {r['overhead_s']:>10.3f} {r['cpu_share']:>8.2f} "
+        print(f"{r['workers']:>7} {r['startup_s']:>8.1f} {r['wall_s']:>8.1f} {r['tasks']:>5} {r['task_s_mean']:>7.2f} {'—' if r['overhead_s'] is None else format(r['overhead_s'], '.3f'):>10} {r['cpu_share']:>8.2f} "
               f"{r['peak_rss_mib']:>19.0f} {r['load_before']:>5.1f}→{r['load_after']:<5.1f}")  # fmt: skip
     print("CPU seconds (load-independent):")
     print(f"{'workers':>7} {'tasks':>8} {'worker setup':>12} {'driver':>7} {'engine procs':>12} {'per recording':>13} {'busiest worker':>14} {'idle wall bound':>15}")
