@@ -125,6 +125,40 @@ def test_batch_outputs_match_the_one_process_path_and_a_broken_file_fails_alone(
     assert json.loads((out / "summary.json").read_text())["status"] == {"done": 4, "failed": 1}
 
 
+def test_qa_table_as_parquet_reads_back_like_the_csv(archive: Path, tmp_path: Path, local_engine) -> None:
+    import csv
+
+    pq = pytest.importorskip("pyarrow.parquet")
+    d = tmp_path / "arch"
+    d.mkdir()
+    for name in ("take1.mcap", "broken.mcap"):
+        (d / name).write_bytes((archive / name).read_bytes())
+    out = tmp_path / "out"
+    report = run_batch([str(d)], out, ["openvr"], ["leap_left"], local_engine, qa_formats=("csv", "parquet"))
+    assert sorted(report.done) == ["take1/left", "take1/right"] and report.failed == ["broken/recording"]
+    table = pq.read_table(out / "qa.parquet")
+    with open(out / "qa.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert table.column_names == list(rows[0])
+    assert table.num_rows == len(rows) == 3
+    assert str(table.schema.field("frames").type) == "int64" and str(table.schema.field("truncated").type) == "bool"
+    assert str(table.schema.field("leap_left_tip_err_mm").type) == "double"
+    cols = table.to_pydict()
+    for i, row in enumerate(rows):
+        for name, text in row.items():
+            value = cols[name][i]
+            if text == "":
+                assert value in (None, ""), (name, value)
+            elif isinstance(value, float):
+                assert value == pytest.approx(float(text), rel=1e-5), name
+            else:
+                assert str(value) == text, name
+    broken = cols["recording"].index(str(d / "broken.mcap"))
+    assert cols["status"][broken] == "failed" and "not an MCAP file" in cols["error"][broken] and cols["frames"][broken] is None
+    with pytest.raises(ValueError, match="expected csv and/or parquet, got \\['xlsx'\\]"):
+        run_batch([str(d)], out, ["openvr"], [], local_engine, qa_formats=("xlsx",))
+
+
 def test_rerun_skips_done_redoes_changed_and_retries_failed_on_request(archive: Path, tmp_path: Path, local_engine) -> None:
     d = tmp_path / "arch"
     d.mkdir()
@@ -158,6 +192,67 @@ def test_memory_urls_are_staged_by_the_driver(archive: Path, tmp_path: Path, loc
     assert report.done == ["m/left"]
     assert json.loads((out / "m" / "m_left.json").read_text())
     assert not list((out / ".staging").iterdir())
+
+
+@pytest.fixture
+def http_archive(archive: Path, tmp_path: Path):
+    """``(base URL, folder)``: two recordings served by a real ``http.server`` on loopback."""
+    import functools
+    import http.server
+    import threading
+
+    pytest.importorskip("aiohttp")  # fsspec's HTTP file system runs on it
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+    class Server(http.server.ThreadingHTTPServer):
+        def handle_error(self, request, client_address) -> None:
+            # fsspec reads a file's size from a GET's headers and hangs up: the body's broken pipe is expected.
+            if not isinstance(sys.exc_info()[1], (BrokenPipeError, ConnectionResetError)):
+                super().handle_error(request, client_address)
+
+    d = tmp_path / "served"
+    d.mkdir()
+    for name in ("take0.mcap", "take1.mcap"):
+        (d / name).write_bytes((archive / name).read_bytes())
+    server = Server(("127.0.0.1", 0), functools.partial(Handler, directory=str(d)))
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}", d
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(10)
+
+
+def test_an_http_archive_is_read_by_the_workers_and_its_changes_are_seen(http_archive, tmp_path: Path, local_engine) -> None:
+    base, d = http_archive
+    urls = [f"{base}/take0.mcap", f"{base}/take1.mcap"]
+    assert expand_inputs([f"{base}/*.mcap"]) == urls
+    with pytest.raises(InputError, match="nope.mcap: no such recording"):
+        expand_inputs([f"{base}/nope.mcap"])
+    out = tmp_path / "out"
+    report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"] and report.planned == 2
+    m = _manifest(out)
+    assert sorted(m["inputs"]) == urls
+    assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(d / "take1.mcap"))
+    assert {t["worker"]["pid"] for t in m["tasks"].values()} - {os.getpid()}  # the workers fetched them, not this process
+    with open(out / "take1" / "take1_left.bvh") as f:
+        assert Bvh(f.read()).nframes == 100
+    assert not (out / ".staging").exists()  # HTTP needs no staging by the driver
+    # A touched file (new Last-Modified, same bytes) is hashed again and found unchanged; new bytes are converted again.
+    stat = (d / "take0.mcap").stat()
+    os.utime(d / "take0.mcap", (stat.st_atime + 100, stat.st_mtime + 100))
+    touched = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert touched.planned == 1 and touched.done == [] and len(touched.skipped) == 4
+    write_sim_recording(d / "take1.mcap", duration_s=0.5, seed=8)
+    changed = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    assert changed.planned == 1 and sorted(changed.done) == ["take1/left", "take1/right"]
+    assert _manifest(out)["tasks"]["take1/right"]["qa"]["frames"] == 50
 
 
 def _kill_mid_run(args: list[str], out: Path, timeout_s: float) -> set[str]:
@@ -221,11 +316,17 @@ def test_ray_cluster_runs_the_batch_and_a_broken_file_fails_alone(archive: Path,
     pytest.importorskip("ray")
     from fsglove_sdk.batch import RayEngine
 
+    omp_before = os.environ.get("OMP_NUM_THREADS")
     engine = RayEngine(2)
     try:
         report = run_batch([str(archive)], tmp_path / "out", ["bvh"], ["leap_left"], engine)
+        pids = {t["worker"]["pid"] for t in _manifest(tmp_path / "out")["tasks"].values() if t["status"] == "done"}
+        # The workers started with one BLAS/OpenMP thread (their start environment), the driver's is as it was.
+        environs = [Path(f"/proc/{pid}/environ").read_bytes().split(b"\0") for pid in pids]
     finally:
         engine.close()
+    assert environs and all(b"OMP_NUM_THREADS=1" in env for env in environs)
+    assert os.environ.get("OMP_NUM_THREADS") == omp_before
     assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"]
     assert report.failed == ["broken/recording"]
     m = _manifest(tmp_path / "out")
@@ -252,6 +353,9 @@ def test_cli_refuses_bad_options(tmp_path: Path) -> None:
     assert run.returncode == 2 and "nosuchformat" in run.stderr
     run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--out", str(tmp_path / "o")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "nothing to make" in run.stderr
+    run = subprocess.run([*FSGLOVE, "batch", str(tmp_path), "--to", "bvh", "--qa-format", "csv,xlsx", "--out", str(tmp_path / "o")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert run.returncode == 2 and "--qa-format: expected csv and/or parquet, got ['xlsx']" in run.stderr
 
 
 def test_an_existing_cluster_by_address(archive: Path, tmp_path: Path) -> None:
