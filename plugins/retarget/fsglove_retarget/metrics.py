@@ -30,6 +30,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from fsglove_retarget.collision import finger_bodies
 from fsglove_retarget.pads import capsule_gap
 from fsglove_retarget.robot import RobotHand, pad_segments
 
@@ -40,18 +41,6 @@ OPEN_HUMAN_M = 0.025
 FALSE_CLOSE_M = 0.010
 GAP_BINS_M = (0.0, 0.002, 0.005, 0.010, 0.015, 0.020, 0.025, 0.030, 0.040)
 """Human gap bins of the pad-gap curve, m."""
-
-
-def _finger_of_body(hand: RobotHand) -> dict[int, str]:
-    model = hand.model
-    palm = model.body(hand.config.palm_link).id
-    out = {}
-    for name, sid in hand.tip_sites.items():
-        body = int(model.site_bodyid[sid])
-        while body not in (palm, 0):
-            out[body] = name
-            body = int(model.body_parentid[body])
-    return out
 
 
 def commanded_kinematics(hand: RobotHand, positions: np.ndarray, pinch_fingers: Sequence[str]) -> dict[str, np.ndarray]:
@@ -69,7 +58,7 @@ def commanded_kinematics(hand: RobotHand, positions: np.ndarray, pinch_fingers: 
         raise ValueError(f"robot {hand.config.name!r}: fingers {missing} have no pad (config key fingers.<name>.pad)")
     model = hand.model
     data = mujoco.MjData(model)
-    finger_of = _finger_of_body(hand)
+    finger_of = finger_bodies(hand)
     pad_body = {int(model.geom_bodyid[g]): f for f, g in hand.pad_geoms.items()}
     pad_ids = set(hand.pad_geoms.values())
     names = list(hand.tip_sites)

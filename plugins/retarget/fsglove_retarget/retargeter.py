@@ -13,9 +13,10 @@ human gap, so a touching human pinch brings the pads into contact and a 20 mm
 human aperture holds 20 mm on the robot. Under ``aperture_full_m`` a
 ``PadApertureTask`` per finger holds that gap (fading out by ``aperture_release_m``)
 while the thumb's own tip target is mostly released; a ``PadContactLimit``
-keeps every pad pair from interpenetrating. mink then runs a few IK iterations
-(fingertip ``FrameTask``s, a ``PostureTask``, ``ConfigurationLimit``), warm
-started from the previous frame.
+keeps every pad pair from interpenetrating. A few differential-IK iterations
+follow (fingertip ``TipPositionTask``, mink's ``PostureTask``, joint and step limits;
+``ik.DiffIK`` solves the QP ``mink.solve_ik`` would pose), warm started from the
+previous frame.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import mink
-import mujoco
 import numpy as np
 
 from fsglove_sdk.datamodel import HandSide
@@ -34,9 +34,11 @@ from fsglove_sdk.hand.model_data import FINGERS, HandModelData
 from fsglove_sdk.plugin_api import API_VERSION, Retargeter
 
 from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
+from fsglove_retarget.collision import FingerCollisionLimit
 from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
+from fsglove_retarget.ik import DiffIK, TipPositionTask
 from fsglove_retarget.metrics import robot_metrics
-from fsglove_retarget.robot import TIP_SITE, RobotHand, chain_points, load_robot, palm_pose
+from fsglove_retarget.robot import RobotHand, chain_points, load_robot, palm_pose
 from fsglove_retarget.targets import (
     FINGER_KEYPOINTS,
     MIRROR_X,
@@ -54,7 +56,7 @@ PINCHED_M = 0.003
 """A robot pad gap at or under this counts as a closed pinch (``RetargetDiagnostics.pinched``), m."""
 
 _DT = 1.0
-"""mink integrates v·dt; the IK step is a displacement, so dt only scales v."""
+"""The IK step is a displacement: mink limits see dt = 1 (a velocity bound is then a step bound)."""
 
 
 @dataclass(frozen=True)
@@ -74,12 +76,14 @@ class RetargetOptions:
         aperture_full_m: Human thumb–finger pulp gap at or under which the pad gap task has full weight, m.
         aperture_release_m: Human gap at or over which it is off (smoothstep between), m.
         aperture_scale: Robot pad gap per metre of human pulp gap (1: an object keeps its size).
-        contact_gain: Fraction of a pad pair's remaining gap one IK iteration may close (``PadContactLimit``).
+        contact_gain: Fraction of a pad pair's remaining gap one IK iteration may close (``PadContactLimit``,
+            and ``FingerCollisionLimit`` for the pads against the other fingers).
+        collision_detection_m: Pads closer than this to another finger's geometry get a non-penetration row, m
+            (0: no pad–finger collision rows).
         finger_share: How much the long fingers move to close a pinch (0: the thumb alone, 1: both alike).
         aperture_open_m: Pad gap from which the thumb alone sets the aperture, along its own direction, m.
         smoothing: Exponential filter on the output, 0 (off) to < 1 (weight of the previous output).
         max_reach: Targets farther from a finger's base than this × its length are pulled in.
-        solver: QP solver for ``mink.solve_ik``.
     """
 
     iterations: int = 2
@@ -95,11 +99,11 @@ class RetargetOptions:
     aperture_release_m: float = 0.060
     aperture_scale: float = 1.0
     contact_gain: float = 0.85
+    collision_detection_m: float = 0.02
     finger_share: float = 1.0
     aperture_open_m: float = 0.03
     smoothing: float = 0.0
     max_reach: float = 1.2
-    solver: str = "daqp"
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -108,6 +112,8 @@ class RetargetOptions:
             raise ValueError(f"RetargetOptions: need 0 < aperture_full_m < aperture_release_m, got {self.aperture_full_m}, {self.aperture_release_m}")
         if not 0.0 < self.aperture_scale < 10.0 or not 0.0 < self.contact_gain <= 1.0:
             raise ValueError(f"RetargetOptions: need 0 < aperture_scale < 10 and 0 < contact_gain ≤ 1, got {self.aperture_scale}, {self.contact_gain}")
+        if self.collision_detection_m < 0.0:
+            raise ValueError(f"RetargetOptions.collision_detection_m must be ≥ 0, got {self.collision_detection_m}")
         if not 0.0 <= self.smoothing < 1.0:
             raise ValueError(f"RetargetOptions.smoothing must be in [0, 1), got {self.smoothing}")
 
@@ -227,25 +233,27 @@ class MinkRetargeter(Retargeter):
         self._mappings: dict[tuple[str, bytes], _Mapping] = {}
         m = self.hand.model
         self._conf = mink.Configuration(m)
-        self._tasks = {f.name: mink.FrameTask(TIP_SITE.format(f.name), "site", position_cost=self.options.position_cost, orientation_cost=0.0)
-                       for f in self.config.fingers}  # fmt: skip
+        self._tip_names = [f.name for f in self.config.fingers]
+        self._tips = TipPositionTask(m, [self.hand.tip_sites[n] for n in self._tip_names])
         self._posture = mink.PostureTask(m, cost=self.options.posture_cost)
         # The step bound keeps conflicting tasks (a pinch letting go) from swinging a joint across its range in one frame.
-        step = {n: self.options.max_step_rad for n in self.hand.joint_names}
-        self._limits = [mink.ConfigurationLimit(m, gain=self.options.limit_gain), mink.VelocityLimit(m, step)]
-        self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else None
-        self._task_list = list(self._tasks.values()) + [self._posture]
+        self._ik = DiffIK(m, self.options.limit_gain, np.full(m.nv, self.options.max_step_rad), self.options.damping)
+        self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else []
+        self._task_list = [self._tips, self._posture]
         # Aperture control needs pads on the thumb and the fingers it pinches; a hand without pads
         # retargets tips only.
         self._pinch_fingers = [f.name for f in self._long if f.name in self.hand.pad_geoms] if self._thumb in self.hand.pad_geoms else []
         self._gap_tasks: dict[str, PadApertureTask] = {}
+        self._limits: list[mink.Limit] = []
         if self._pinch_fingers:
             self._pairs = PadPairs(self.hand, self._thumb, self._pinch_fingers)
             self._gap_tasks = {f: PadApertureTask(self._pairs, k, self.options.aperture_open_m, self.options.finger_share)
                                for k, f in enumerate(self._pinch_fingers)}  # fmt: skip
             self._limits.append(PadContactLimit(self._pairs, gain=self.options.contact_gain))
-        self._quat = np.empty(4)
-        self._costs: dict[int, float] = {}
+        if self.hand.pad_geoms and self.options.collision_detection_m > 0.0:
+            # The thumb–finger pad pairs are the apertures' (PadContactLimit); the rest: no interpenetration.
+            governed = [(self._thumb, f) for f in self._pinch_fingers]
+            self._limits.append(FingerCollisionLimit(self.hand, governed, self.options.contact_gain, 0.0, self.options.collision_detection_m))
         order = self.config.hardware_joints or self.hand.joint_names
         index = {n: i for i, n in enumerate(self.hand.joint_names)}
         self._hardware_index = np.array([index[n] for n in order], dtype=int)
@@ -302,7 +310,7 @@ class MinkRetargeter(Retargeter):
         return mapping
 
     def _held(self, frame_time_ns: int, message: str, valid_input: bool, solver_ok: bool) -> RetargetResult:
-        diag = RetargetDiagnostics({f: float("nan") for f in self._tasks}, {}, {}, self._limit_hits(self._last), valid_input, solver_ok, message)
+        diag = RetargetDiagnostics({f: float("nan") for f in self._tip_names}, {}, {}, self._limit_hits(self._last), valid_input, solver_ok, message)
         return RetargetResult(frame_time_ns, self.hand.joint_names, self._last.copy(), self._hardware(self._last),
                               {f: t.copy() for f, t in self._last_targets.items()}, diag)  # fmt: skip
 
@@ -386,15 +394,11 @@ class MinkRetargeter(Retargeter):
         data = self._conf.data
         thumb_w = max(weights.values(), default=0.0)
         world_targets = {name: geo.world_R_palm @ t + geo.world_p_palm for name, t in targets.items()}
-        for name, task in self._tasks.items():
-            # Position only: the target takes the tip's current orientation, so the SE(3) error (whose
-            # translation part mixes in the rotation error) is the plain position error.
-            mujoco.mju_mat2Quat(self._quat, data.site_xmat[self.hand.tip_sites[name]])
-            task.set_target(mink.SE3(np.concatenate([self._quat, world_targets[name]])))
-            # Within an aperture the thumb's place is set by the pad gaps: its own target only
-            # keeps it near the human's side of the pinch. The long fingers keep theirs.
-            w = thumb_w if name == self._thumb else 0.0
-            self._set_cost(task, self.options.position_cost * (1.0 - self.options.pinch_release * w))
+        self._tips.target[:] = [world_targets[n] for n in self._tip_names]
+        # Within an aperture the thumb's place is set by the pad gaps: its own target only
+        # keeps it near the human's side of the pinch. The long fingers keep theirs.
+        release = [self.options.pinch_release * thumb_w if n == self._thumb else 0.0 for n in self._tip_names]
+        self._tips.set_costs(self.options.position_cost * (1.0 - np.array(release)))
         tasks = list(self._task_list)
         for name, w in weights.items():
             if w > 0.0:
@@ -404,10 +408,12 @@ class MinkRetargeter(Retargeter):
         ok = True
         try:
             for _ in range(self.options.iterations):
-                v = mink.solve_ik(self._conf, tasks, _DT, self.options.solver, damping=self.options.damping,
-                                  limits=self._limits, constraints=self._constraints)  # fmt: skip
-                self._conf.integrate_inplace(v, _DT)
-                if np.abs(v).max() * _DT < self.options.converged_rad:
+                rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
+                G = np.vstack([c.G for c in rows]) if rows else None
+                h = np.concatenate([c.h for c in rows]) if rows else None
+                dq = self._ik.step(self._conf, tasks, G, h, self._constraints)
+                self._conf.update(data.qpos + dq)
+                if np.abs(dq).max() < self.options.converged_rad:
                     break
         except mink.NoSolutionFound:
             ok = False
@@ -427,12 +433,6 @@ class MinkRetargeter(Retargeter):
         diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held",
                                    pad_gaps)  # fmt: skip
         return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self._hardware(q), targets, diag)
-
-    def _set_cost(self, task: "mink.FrameTask | mink.RelativeFrameTask", cost: float) -> None:
-        # Setting a cost rebuilds the task's weight arrays: only do it when the cost changes.
-        if self._costs.get(id(task)) != cost:
-            task.set_position_cost(cost)
-            self._costs[id(task)] = cost
 
     def _hardware(self, q: np.ndarray) -> np.ndarray:
         return q[self._hardware_index] + self.config.hardware_offset

@@ -1,0 +1,116 @@
+"""The retargeter's own QP step against mink.solve_ik, and the pad–finger collision limit (real mink, real MuJoCo)."""
+
+from __future__ import annotations
+
+import mink
+import numpy as np
+import pytest
+
+from fsglove_retarget.aperture import PadContactLimit, PadPairs
+from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, finger_collision_pairs
+from fsglove_retarget.config import leap_config
+from fsglove_retarget.ik import DiffIK, TipPositionTask
+from fsglove_retarget.metrics import commanded_kinematics
+from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
+from fsglove_retarget.robot import load_robot
+
+
+@pytest.fixture(scope="module")
+def leap():
+    return load_robot(leap_config("right"))
+
+
+def _problem(leap, rng: np.random.Generator):
+    model = leap.model
+    conf = mink.Configuration(model)
+    q = leap.qpos_from_named(rng.uniform(leap.lower, leap.upper))
+    conf.update(q)
+    sites = list(leap.tip_sites.values())
+    tips = TipPositionTask(model, sites)
+    # Targets a few cm away: some joints hit the step bound, some the joint limits.
+    tips.target[:] = conf.data.site_xpos[sites] + rng.normal(0.0, 0.03, (len(sites), 3))
+    tips.set_costs(rng.uniform(0.2, 1.0, len(sites)))
+    posture = mink.PostureTask(model, cost=2e-3)
+    posture.set_target(leap.qpos_from_named(leap.relaxed))
+    return conf, [tips, posture]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_step_is_the_qp_mink_solve_ik_poses(leap, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    conf, tasks = _problem(leap, rng)
+    model = leap.model
+    step = 0.05
+    pairs = PadPairs(leap, "thumb", ["index", "middle", "ring"])
+    contact = PadContactLimit(pairs, gain=0.85, activation_m=1.0)
+    limits = [mink.ConfigurationLimit(model, gain=0.95), mink.VelocityLimit(model, {leap.model.joint(j).name: step for j in range(model.njnt)}), contact]
+    reference = mink.solve_ik(conf, tasks, 1.0, "daqp", damping=1e-5, limits=limits)
+    rows = contact.compute_qp_inequalities(conf, 1.0)
+    dq = DiffIK(model, 0.95, np.full(model.nv, step), 1e-5).step(conf, tasks, rows.G, rows.h)
+    np.testing.assert_allclose(dq, reference, atol=1e-7)
+    assert np.isclose(np.abs(dq), step).any(), "the step bound is active in this problem"
+    assert np.all(rows.G @ dq <= rows.h + 1e-9)
+
+
+def test_step_keeps_joint_limits_and_reports_infeasible(leap) -> None:
+    rng = np.random.default_rng(3)
+    conf, tasks = _problem(leap, rng)
+    ik = DiffIK(leap.model, 1.0, np.full(leap.model.nv, 10.0), 1e-5)
+    moved = (conf.data.qpos + ik.step(conf, tasks))[leap.qpos_index]
+    assert np.all(moved >= leap.lower - 1e-9) and np.all(moved <= leap.upper + 1e-9)
+    # Two rows that cannot hold together: the solver says so instead of returning a step.
+    G = np.zeros((2, leap.model.nv))
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    with pytest.raises(mink.NoSolutionFound):
+        ik.step(conf, tasks, G, np.array([-0.01, -0.01]))
+    with pytest.raises(ValueError, match="limit_gain"):
+        DiffIK(leap.model, 0.0, np.ones(leap.model.nv), 1e-5)
+
+
+def test_collision_pairs_are_pads_against_other_fingers(leap) -> None:
+    model = leap.model
+    finger_of = finger_bodies(leap)
+    governed = [("thumb", f) for f in ("index", "middle", "ring")]
+    pairs = finger_collision_pairs(leap, governed)
+    pads = {g: f for f, g in leap.pad_geoms.items()}
+    assert len(pairs) == len(set(pairs)) > 20
+    for a, b in pairs:
+        fa, fb = finger_of[int(model.geom_bodyid[a])], finger_of[int(model.geom_bodyid[b])]
+        assert fa != fb and (a in pads or b in pads)
+        if a in pads and b in pads:
+            assert {pads[a], pads[b]} not in [set(p) for p in governed], "thumb–finger pads belong to the aperture limit"
+    # Every long finger's link geometry is paired with the thumb's pad (the pad that swept through them).
+    thumb_pad = leap.pad_geoms["thumb"]
+    for finger in ("index", "middle", "ring"):
+        assert any(thumb_pad in p and finger_of[int(model.geom_bodyid[p[0] if p[1] == thumb_pad else p[1]])] == finger for p in pairs)
+
+
+def test_collision_limit_rows_stop_an_approach(leap) -> None:
+    # The thumb tip driven to the middle finger's PIP: without the limit its pad sinks into the
+    # middle finger's base link, with it the pad stops at the surface.
+    model = leap.model
+    limit = FingerCollisionLimit(leap, [("thumb", f) for f in ("index", "middle", "ring")], gain=1.0, detection_m=0.02)
+    ik = DiffIK(model, 0.95, np.full(model.nv, 0.12), 1e-5)
+    depth = {}
+    for label in ("free", "limited"):
+        conf = mink.Configuration(model)
+        conf.update(leap.qpos_from_named(leap.relaxed))
+        tips = TipPositionTask(model, [leap.tip_sites["thumb"]])
+        tips.target[:] = conf.data.xpos[model.body("pip_2").id]
+        for _ in range(40):
+            rows = limit.compute_qp_inequalities(conf, 1.0) if label == "limited" else None
+            conf.update(conf.data.qpos + (ik.step(conf, [tips], rows.G, rows.h) if rows is not None else ik.step(conf, [tips])))
+        depth[label] = -limit.distances(conf.data).min()
+    assert depth["free"] > 0.005, "the target drives the unconstrained pad into the finger"
+    assert depth["limited"] <= 0.001
+
+
+def test_retargeted_motion_keeps_pads_out_of_other_fingers(right_model, motion_frames) -> None:
+    fingers = ("index", "middle", "ring")
+    depth = {}
+    for label, detection in (("limit", RetargetOptions().collision_detection_m), ("none", 0.0)):
+        rt = MinkRetargeter("leap_right", right_model, RetargetOptions(collision_detection_m=detection))
+        q = np.array([rt.step(f).positions for f in motion_frames])
+        depth[label] = commanded_kinematics(rt.hand, q, fingers)["penetration"]
+    assert depth["limit"].max() <= 0.001 + 1e-9, f"deepest pad contact {1e3 * depth['limit'].max():.1f} mm"
+    assert depth["none"].max() > depth["limit"].max()
