@@ -59,10 +59,10 @@ class PadPairs:
 
     def update(self, configuration: mink.Configuration) -> None:
         """Recompute gaps and Jacobians unless ``configuration.q`` is the one last seen."""
-        if self._q is not None and np.array_equal(self._q, configuration.q):
-            return
-        self._q = configuration.q.copy()
         data = configuration.data
+        if self._q is not None and np.array_equal(self._q, data.qpos):
+            return
+        self._q = data.qpos.copy()
         axis = data.geom_xmat[self._geoms].reshape(-1, 3, 3)[:, :, 2] * self._half[:, None]
         center = data.geom_xpos[self._geoms]
         start, end = center - axis, center + axis

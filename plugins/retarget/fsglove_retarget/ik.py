@@ -64,6 +64,28 @@ class TipPositionTask(mink.Task):
         return self._jacobian
 
 
+class JointPostureTask(mink.Task):
+    """Joints toward a posture: error ``q − target`` ``(nv,)`` (hinge/slide joints), Jacobian the identity.
+
+    ``mink.PostureTask`` for ``nq == nv`` without its per-call identity matrix and tangent-space difference.
+    """
+
+    def __init__(self, model: mujoco.MjModel, cost: float) -> None:
+        super().__init__(cost=np.full(model.nv, float(cost)), gain=1.0, lm_damping=0.0)
+        self.target = model.qpos0.copy()
+        self._identity = np.eye(model.nv)
+
+    def set_target(self, q: np.ndarray) -> None:
+        """The posture ``(nq,)``, MuJoCo qpos order."""
+        self.target = np.array(q, dtype=float)
+
+    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
+        return configuration.data.qpos - self.target
+
+    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
+        return self._identity
+
+
 class DiffIK:
     """One differential-IK step (module docstring) on a fixed-base hinge/slide hand.
 

@@ -14,7 +14,7 @@ human aperture holds 20 mm on the robot. Under ``aperture_full_m`` a
 ``PadApertureTask`` per finger holds that gap (fading out by ``aperture_release_m``)
 while the thumb's own tip target is mostly released; a ``PadContactLimit``
 keeps every pad pair from interpenetrating. A few differential-IK iterations
-follow (fingertip ``TipPositionTask``, mink's ``PostureTask``, joint and step limits;
+follow (fingertip ``TipPositionTask``, ``JointPostureTask``, joint and step limits;
 ``ik.DiffIK`` solves the QP ``mink.solve_ik`` would pose), warm started from the
 previous frame.
 """
@@ -36,7 +36,7 @@ from fsglove_sdk.plugin_api import API_VERSION, Retargeter
 from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
 from fsglove_retarget.collision import FingerCollisionLimit
 from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
-from fsglove_retarget.ik import DiffIK, TipPositionTask
+from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
 from fsglove_retarget.metrics import robot_metrics
 from fsglove_retarget.robot import RobotHand, chain_points, load_robot, palm_pose
 from fsglove_retarget.targets import (
@@ -48,7 +48,7 @@ from fsglove_retarget.targets import (
     human_skeleton,
     pulp_gaps,
     scaled_targets,
-    smoothstep_weight,
+    smoothstep,
     wrist_frame_points,
 )
 
@@ -234,8 +234,10 @@ class MinkRetargeter(Retargeter):
         m = self.hand.model
         self._conf = mink.Configuration(m)
         self._tip_names = [f.name for f in self.config.fingers]
+        self._bases = np.array([self._geo.base[n] for n in self._tip_names])
+        self._reach = self.options.max_reach * np.array([self._geo.length[n] for n in self._tip_names])
         self._tips = TipPositionTask(m, [self.hand.tip_sites[n] for n in self._tip_names])
-        self._posture = mink.PostureTask(m, cost=self.options.posture_cost)
+        self._posture = JointPostureTask(m, self.options.posture_cost)
         # The step bound keeps conflicting tasks (a pinch letting go) from swinging a joint across its range in one frame.
         self._ik = DiffIK(m, self.options.limit_gain, np.full(m.nv, self.options.max_step_rad), self.options.damping)
         self._constraints = [mink.EqualityConstraintTask(m, cost=1.0)] if m.neq > 0 else []
@@ -331,16 +333,15 @@ class MinkRetargeter(Retargeter):
             wrist_kp = wrist_kp * MIRROR_X
         pairs = [(f.name, f.human) for f in self.config.fingers]
         targets = scaled_targets(wrist_kp, pairs, mapping.skeleton, mapping.palm_R_human, mapping.base, mapping.scale)
-        for f in self.config.fingers:
-            reach = self.options.max_reach * self._geo.length[f.name]
-            d = targets[f.name] - self._geo.base[f.name]
-            n = float(np.linalg.norm(d))
-            if n > reach:
-                targets[f.name] = self._geo.base[f.name] + d * (reach / n)
+        tips = np.array([targets[n] for n in self._tip_names])
+        offset = tips - self._bases
+        length = np.linalg.norm(offset, axis=1)
+        far = length > self._reach
+        if far.any():
+            tips[far] = self._bases[far] + offset[far] * (self._reach[far] / length[far])[:, None]
         distances = {f.name: float(g) for f, g in zip(self._long, human_gaps)}
-        weights = {f: float(smoothstep_weight(distances[f], self.options.aperture_full_m, self.options.aperture_release_m))
-                   for f in self._pinch_fingers}  # fmt: skip
-        return targets, weights, distances
+        weights = {f: smoothstep(distances[f], self.options.aperture_full_m, self.options.aperture_release_m) for f in self._pinch_fingers}
+        return dict(zip(self._tip_names, tips)), weights, distances
 
     def reference_targets(self, frame: Any) -> dict[str, np.ndarray]:
         """The documented tip-error reference for one valid frame: robot finger → ``(3,)`` target, robot root frame, m.
@@ -356,6 +357,23 @@ class MinkRetargeter(Retargeter):
         if self._thumb is not None and max(weights.values(), default=0.0) > 0.0:
             out[self._thumb] = np.full(3, np.nan)
         return out
+
+    def human_keypoints(self, frame: Any) -> np.ndarray:
+        """``(21, 3)`` the frame's keypoints in the robot root frame, m: human and robot in one frame.
+
+        The human hand keeps its own size; it is turned by the palm alignment the targets use
+        (x-mirrored for a robot of the other side) and placed with its long fingers' base
+        (MCP) centroid on the robot's long-finger base centroid.
+        """
+        mapping = self._mapping(frame.hand, frame.betas)
+        kp = wrist_frame_points(frame.keypoints, frame.world_q_wrist, frame.keypoints[0])
+        if mapping.skeleton.mirrored:
+            kp = kp * MIRROR_X
+        palm_kp = kp @ mapping.palm_R_human.T
+        human_bases = palm_kp[[FINGER_KEYPOINTS[f.human][0] for f in self._long]].mean(axis=0)
+        robot_bases = np.mean([self._geo.base[f.name] for f in self._long], axis=0)
+        palm_kp += robot_bases - human_bases
+        return palm_kp @ self._geo.world_R_palm.T + self._geo.world_p_palm
 
     def evaluate(self, results: Sequence[RetargetResult], human_gap_m: np.ndarray,
                  frames: Sequence[Any] | None = None) -> dict[str, Any]:  # fmt: skip
@@ -393,8 +411,8 @@ class MinkRetargeter(Retargeter):
         geo = self._geo
         data = self._conf.data
         thumb_w = max(weights.values(), default=0.0)
-        world_targets = {name: geo.world_R_palm @ t + geo.world_p_palm for name, t in targets.items()}
-        self._tips.target[:] = [world_targets[n] for n in self._tip_names]
+        world_targets = np.array([targets[n] for n in self._tip_names]) @ geo.world_R_palm.T + geo.world_p_palm
+        self._tips.target[:] = world_targets
         # Within an aperture the thumb's place is set by the pad gaps: its own target only
         # keeps it near the human's side of the pinch. The long fingers keep theirs.
         release = [self.options.pinch_release * thumb_w if n == self._thumb else 0.0 for n in self._tip_names]
@@ -419,13 +437,13 @@ class MinkRetargeter(Retargeter):
             ok = False
             self.solver_failures += 1
             self._conf.update(self.hand.qpos_from_named(self._last))
-        q = np.clip(self._conf.q[self.hand.qpos_index], self.hand.lower, self.hand.upper)
+        q = np.clip(data.qpos[self.hand.qpos_index], self.hand.lower, self.hand.upper)
         if self.options.smoothing > 0.0:
             q = self.options.smoothing * self._last + (1.0 - self.options.smoothing) * q
             self._conf.update(self.hand.qpos_from_named(q))
         self._last = q
         self._last_targets = targets
-        errors = {name: float(np.linalg.norm(data.site_xpos[sid] - world_targets[name])) for name, sid in self.hand.tip_sites.items()}
+        errors = dict(zip(self._tip_names, np.linalg.norm(data.site_xpos[self._tips.sites] - world_targets, axis=1).tolist()))
         pad_gaps = {}
         if self._pinch_fingers:
             self._pairs.update(self._conf)

@@ -62,9 +62,9 @@ def canonical_palm_frame(bases: np.ndarray, tips: np.ndarray) -> np.ndarray:
     return np.column_stack([forward, across, np.cross(forward, across)])
 
 
-def smoothstep_weight(distance: np.ndarray, full: float, released: float) -> np.ndarray:
-    """1 at ``distance ≤ full``, 0 at ``≥ released``, C¹-smooth between (the pinch blend)."""
-    x = np.clip((released - np.asarray(distance, dtype=float)) / (released - full), 0.0, 1.0)
+def smoothstep(distance: float, full: float, released: float) -> float:
+    """1 at ``distance ≤ full``, 0 at ``≥ released``, C¹-smooth between (the pinch blend); floats, per frame."""
+    x = min(1.0, max(0.0, (released - distance) / (released - full)))
     return x * x * (3.0 - 2.0 * x)
 
 

@@ -9,7 +9,7 @@ import pytest
 from fsglove_retarget.aperture import PadContactLimit, PadPairs
 from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, finger_collision_pairs
 from fsglove_retarget.config import leap_config
-from fsglove_retarget.ik import DiffIK, TipPositionTask
+from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
 from fsglove_retarget.metrics import commanded_kinematics
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
 from fsglove_retarget.robot import load_robot
@@ -50,6 +50,15 @@ def test_step_is_the_qp_mink_solve_ik_poses(leap, seed: int) -> None:
     np.testing.assert_allclose(dq, reference, atol=1e-7)
     assert np.isclose(np.abs(dq), step).any(), "the step bound is active in this problem"
     assert np.all(rows.G @ dq <= rows.h + 1e-9)
+
+
+def test_joint_posture_task_is_minks_posture_task(leap) -> None:
+    conf, (_, posture) = _problem(leap, np.random.default_rng(9))
+    ours = JointPostureTask(leap.model, 2e-3)
+    ours.set_target(posture.target_q)
+    np.testing.assert_allclose(ours.compute_error(conf), posture.compute_error(conf), atol=1e-12)
+    np.testing.assert_array_equal(ours.compute_jacobian(conf), posture.compute_jacobian(conf))
+    np.testing.assert_allclose(ours.cost, posture.cost)
 
 
 def test_step_keeps_joint_limits_and_reports_infeasible(leap) -> None:
