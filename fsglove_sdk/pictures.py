@@ -150,13 +150,17 @@ def robot_vs_human_figure(
     human_title: str = "human hand",
     robot_title: str = "robot hand",
 ) -> Figure:
-    """The human hand skeleton next to the robot hand's stick figure in the retargeted pose.
+    """The human hand skeleton next to the robot hand's stick figure, both in one frame.
+
+    Every input is in the same frame (the robot base frame, e.g. from ``report.robot_pose``) and
+    both panels share one view and one box, so positions compare by eye; the robot panel also
+    shows the human hand faintly.
 
     Args:
-        human_keypoints: ``(21, 3)`` OpenPose-order keypoints, model frame, m.
+        human_keypoints: ``(21, 3)`` OpenPose-order keypoints, m.
         robot_chains: Finger name → ``(K, 3)`` points from the palm through each joint to the
-            tip, robot base frame, m. Chains named after a human finger get its colour.
-        robot_targets: Finger name → ``(3,)`` tip target, robot base frame, m (drawn as crosses).
+            tip, m. Chains named after a human finger get its colour.
+        robot_targets: Finger name → ``(3,)`` tip target, m (drawn as crosses).
         human_title, robot_title: Panel titles.
     """
     kp = np.asarray(human_keypoints, dtype=float)
@@ -168,29 +172,32 @@ def robot_vs_human_figure(
             raise ValueError(f"robot_chains[{name!r}]: expected (K, 3) with K >= 2, got {c.shape}")
     if not chains:
         raise ValueError("robot_chains: no finger to draw")
+    targets = {name: np.asarray(t, dtype=float).reshape(3) for name, t in (robot_targets or {}).items()}
+    box = np.vstack([kp, *chains.values(), *(t[None] for t in targets.values())])
     fig = Figure(figsize=(9, 4.5), layout="constrained")
+
+    def human(ax: Any, faint: bool) -> None:
+        for f, finger in enumerate(FINGERS):
+            chain = kp[[0, 1 + 4 * f, 2 + 4 * f, 3 + 4 * f, 4 + 4 * f]]
+            ax.plot(*chain.T, "-o", color=FINGER_COLORS[finger], lw=1.0 if faint else 2.5, ms=1.5 if faint else 3,
+                    alpha=0.3 if faint else 1.0, label=None if faint else finger)  # fmt: skip
+
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    p = view_points(kp)
-    for f, finger in enumerate(FINGERS):
-        chain = p[[0, 1 + 4 * f, 2 + 4 * f, 3 + 4 * f, 4 + 4 * f]]
-        ax.plot(*chain.T, "-o", color=FINGER_COLORS[finger], lw=2.5, ms=3, label=finger)
-    _equal_box(ax, p)
+    human(ax, faint=False)
+    _equal_box(ax, box)
     _bare_3d(ax)
     ax.set_title(human_title, fontsize=10)
     ax.legend(loc="upper left", fontsize=7)
 
     ax = fig.add_subplot(1, 2, 2, projection="3d")
+    human(ax, faint=True)
     bases = np.array([c[0] for c in chains.values()])
     ax.plot(*np.vstack([bases, bases[:1]]).T, "-", color="0.4", lw=1.5)
-    drawn = [bases]
     for name, c in chains.items():
         ax.plot(*c.T, "-o", color=FINGER_COLORS.get(name, "0.3"), lw=2.5, ms=3, label=name)
-        drawn.append(c)
-    for name, t in (robot_targets or {}).items():
-        t = np.asarray(t, dtype=float).reshape(3)
+    for name, t in targets.items():
         ax.plot(*t[:, None], "x", color=FINGER_COLORS.get(name, "0.3"), ms=8, mew=2)
-        drawn.append(t[None])
-    _equal_box(ax, np.vstack(drawn))
+    _equal_box(ax, box)
     _bare_3d(ax)
     ax.set_title(robot_title, fontsize=10)
     ax.legend(loc="upper left", fontsize=7)

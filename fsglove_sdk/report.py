@@ -27,7 +27,6 @@ from fsglove_sdk.calibration.profile import CalibrationProfile
 from fsglove_sdk.datamodel import GloveFrame, HandSide
 from fsglove_sdk.hand.model_data import FINGER_JOINTS, FINGERS, HandModelData
 from fsglove_sdk.hand_stream import HandFrame, HandTracker
-from fsglove_sdk.rotations import quat_to_matrix
 
 TRUTH_SUFFIX = ".truth.npz"
 """Ground truth found next to a recording: ``take.mcap`` → ``take.truth.npz``."""
@@ -172,9 +171,12 @@ def pick_pose_frames(poses: np.ndarray, count: int, usable: np.ndarray | None = 
     return np.array(picks, dtype=int)
 
 
-def robot_pose(frames: Sequence[HandFrame], index: int, robot: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], str]:
-    """Retarget onto ``robot`` up to frame ``index``: ``(chains, tip targets, robot name)`` in the robot base frame.
+def robot_pose(frames: Sequence[HandFrame], index: int, robot: str) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray, str]:
+    """Retarget onto ``robot`` up to frame ``index``: ``(chains, tip targets, human keypoints, robot name)``.
 
+    All in the robot base frame, m: the chains ``(K, 3)`` and targets ``(3,)`` per human finger name,
+    the frame's ``(21, 3)`` human keypoints placed by the retargeter's palm alignment
+    (``MinkRetargeter.human_keypoints``), so the two hands can be compared by eye.
     Raises ``ImportError`` when the fsglove-retarget plugin is not installed.
     """
     from fsglove_retarget.retargeter import MinkRetargeter
@@ -190,7 +192,7 @@ def robot_pose(frames: Sequence[HandFrame], index: int, robot: str) -> tuple[dic
     human = {f.name: f.human for f in retargeter.config.fingers}
     chains = {human[name]: chain_points(hand, name, result.positions) for name in hand.tip_sites}
     targets = {human[name]: world_R_palm @ t + world_p_palm for name, t in result.targets.items()}
-    return chains, targets, retargeter.config.name
+    return chains, targets, retargeter.human_keypoints(frames[index]), retargeter.config.name
 
 
 @dataclass
@@ -285,16 +287,12 @@ def write_pictures(take: HandTake, model: HandModelData, out_dir: str | os.PathL
     robot_name = ROBOTS[hand] if robot == "auto" else robot
     chosen = int(picks[np.argmax(np.linalg.norm(poses[picks, 1:], axis=-1).sum(axis=1))])
     try:
-        chains, targets, name = robot_pose(take.frames, chosen, robot_name)
+        chains, targets, human, name = robot_pose(take.frames, chosen, robot_name)
     except ImportError:
         result.notes.append("the fsglove-retarget plugin is not installed: no robot picture")
         return result
-    frame = take.frames[chosen]
-    wrist_R = quat_to_matrix(frame.world_q_wrist)
-    # Both hands drawn palm-fixed: the human keypoints in the wrist's frame, the robot in its base frame.
-    human = (frame.keypoints - frame.keypoints[0]) @ wrist_R
     save("robot_vs_human", pictures.robot_vs_human_figure(human, chains, targets, f"human hand, t = {times_s[chosen]:.1f} s",
-                                                          f"{name} retargeted (x: tip targets)"))  # fmt: skip
+                                                          f"{name} retargeted (x: tip targets; faint: the human hand)"))  # fmt: skip
     return result
 
 

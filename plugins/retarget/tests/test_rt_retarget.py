@@ -60,9 +60,11 @@ def test_pad_gap_follows_the_human_gap_and_never_interpenetrates(leap_right: Min
     assert finger in results[75].diagnostics.pinched
     # Robot gap grows with the human gap: no snapping to contact (the old task gave ≤ 0 mm here),
     # no opening at contact. How closely the aperture follows is bench_retarget's figure; the ring,
-    # hardest for the LEAP thumb to reach, keeps a median 3.3 mm on the open-v2 hand.
+    # hardest for the LEAP thumb to reach, keeps a median 2.3 mm on the open-v2 hand: its pad
+    # comes at the ring from the side and now rests on the ring's distal links (FingerCollisionLimit)
+    # instead of passing through them to the pad (3.3 mm, with the links interpenetrated).
     band = (human > 0.012) & (human < 0.030)
-    assert band.sum() > 10 and np.median(robot[band]) > 0.003
+    assert band.sum() > 10 and np.median(robot[band]) > 0.0015
     rho = np.corrcoef(np.argsort(np.argsort(human)), np.argsort(np.argsort(robot)))[0, 1]
     assert rho > 0.8, f"pad gap must rise with the human gap (rank correlation {rho:.2f})"
     assert np.all(robot[-1:] > 0.03) and not results[-1].diagnostics.pinched
@@ -123,3 +125,24 @@ def test_plugin_protocol_by_entry_point(motion_frames) -> None:
     rt = cls("leap_right")
     named = rt.retarget(motion_frames[0])
     assert list(named) == rt.joint_names() and len(named) == 16
+
+
+def test_human_keypoints_share_the_robot_frame(leap_right: MinkRetargeter, right_model, subject_betas) -> None:
+    # Issue 15: the report drew the human in its wrist frame and the robot in its base frame. In the
+    # robot base frame the flat human hand lies along the robot's zero-pose fingers, bases on bases.
+    from fsglove_retarget.robot import chain_points, tip_positions
+    from fsglove_retarget.targets import FINGER_KEYPOINTS
+
+    flat = hand_frames(right_model, subject_betas, np.zeros((1, 16, 3)))[0]
+    kp = leap_right.human_keypoints(flat)
+    hand = leap_right.hand
+    longs = ("index", "middle", "ring")
+    robot_tips = tip_positions(hand, hand.neutral)
+    robot_bases = np.array([chain_points(hand, f, hand.neutral)[0] for f in longs])
+    human_bases = kp[[FINGER_KEYPOINTS[f][0] for f in longs]]
+    np.testing.assert_allclose(human_bases.mean(0), robot_bases.mean(0), atol=1e-9)
+    for f, base in zip(longs, robot_bases):
+        robot_dir = robot_tips[f] - base
+        human_dir = kp[FINGER_KEYPOINTS[f][3]] - kp[FINGER_KEYPOINTS[f][0]]
+        cos = robot_dir @ human_dir / np.linalg.norm(robot_dir) / np.linalg.norm(human_dir)
+        assert cos > 0.95, f"{f}: human finger at {np.degrees(np.arccos(cos)):.0f}° from the robot's"
