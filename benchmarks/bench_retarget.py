@@ -15,7 +15,9 @@ Systems, side by side in this one process:
   the same palm alignment as mink. Installed by the optional extra
   ``fsglove-retarget[compare]``; when it cannot be imported its rows say why.
 
-Time: wall and thread-CPU per frame (p50, p99) of the system's own per-frame call.
+Time: wall and thread-CPU per frame (p50, p99) of the system's own per-frame call. The
+systems run interleaved, frame by frame (each still sees its frames in order, from its own
+state), so a shared machine's changing load falls on all of them alike and the ratios hold.
 Fidelity: ``fsglove_retarget.metrics.robot_metrics`` on each system's commanded joints
 (FK and MuJoCo contacts of the commanded configuration) against ground-truth human
 pulp gaps (skinned pulp patches at the true pose) and the documented tip reference
@@ -70,15 +72,22 @@ def sequence(model, betas: np.ndarray, rng: np.random.Generator, free_s: float =
     return np.concatenate(poses), np.concatenate(wrist)
 
 
-def timed(step: Callable[[object], np.ndarray], frames: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(positions (T, J), wall (T,), cpu (T,))`` seconds per frame."""
-    q, wall, cpu = [], [], []
-    for f in frames:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        q.append(step(f))
-        cpu.append(time.thread_time() - c0)
-        wall.append(time.perf_counter() - t0)
-    return np.array(q), np.array(wall), np.array(cpu)
+def timed(steppers: dict[str, Callable[[object], np.ndarray]], frames: list) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """System → ``(positions (T, J), wall (T,), cpu (T,))``, seconds per frame, the systems interleaved.
+
+    On each frame every system steps once, starting from a different one each frame, so no
+    system always runs right after another's cache traffic.
+    """
+    names = list(steppers)
+    out = {n: ([], [], []) for n in names}
+    for k, f in enumerate(frames):
+        for name in names[k % len(names):] + names[: k % len(names)]:
+            q, wall, cpu = out[name]
+            t0, c0 = time.perf_counter(), time.thread_time()
+            q.append(steppers[name](f))
+            cpu.append(time.thread_time() - c0)
+            wall.append(time.perf_counter() - t0)
+    return {n: tuple(np.array(v) for v in out[n]) for n in names}
 
 
 def base_keypoints(rt: MinkRetargeter, frame) -> np.ndarray:
@@ -147,8 +156,7 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
         dex, skipped = dex_systems(mink_rt, frames)
         steppers.update(dex)
     rows = {}
-    for name, step in steppers.items():
-        q, wall, cpu = timed(step, frames)
+    for name, (q, wall, cpu) in timed(steppers, frames).items():
         m = score(ref, q, gaps, targets)
         rows[name] = {
             "p50_ms": 1e3 * float(np.percentile(wall, 50)), "p99_ms": 1e3 * float(np.percentile(wall, 99)),
