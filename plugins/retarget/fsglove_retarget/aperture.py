@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from mink.limits.limit import Constraint
 
-from fsglove_retarget.pads import closest_points
+from fsglove_retarget.pads import closest_points_one_to_many
 from fsglove_retarget.robot import RobotHand
 
 
@@ -66,7 +66,7 @@ class PadPairs:
         axis = data.geom_xmat[self._geoms].reshape(-1, 3, 3)[:, :, 2] * self._half[:, None]
         center = data.geom_xpos[self._geoms]
         start, end = center - axis, center + axis
-        pa, pb = closest_points(start[:1], end[:1], start[1:], end[1:])
+        pa, pb = closest_points_one_to_many(start[0], end[0], start[1:], end[1:])
         d = pa - pb
         dist = np.linalg.norm(d, axis=1)
         normal = d / np.maximum(dist, 1e-9)[:, None]

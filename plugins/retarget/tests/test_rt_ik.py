@@ -11,6 +11,7 @@ from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, fing
 from fsglove_retarget.config import leap_config
 from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
 from fsglove_retarget.metrics import commanded_kinematics
+from fsglove_retarget.pads import closest_points, closest_points_one_to_many
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
 from fsglove_retarget.robot import load_robot
 
@@ -74,6 +75,18 @@ def test_step_keeps_joint_limits_and_reports_infeasible(leap) -> None:
         ik.step(conf, tasks, G, np.array([-0.01, -0.01]))
     with pytest.raises(ValueError, match="limit_gain"):
         DiffIK(leap.model, 0.0, np.ones(leap.model.nv), 1e-5)
+
+
+def test_scalar_closest_points_match_the_batched_ones() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        a0, a1 = rng.normal(size=3), rng.normal(size=3)
+        b0, b1 = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+        b1[0] = b0[0] + 2.0 * (a1 - a0)  # parallel to a
+        b0[1], b1[1] = a0 + 0.5 * (a1 - a0), a0 + 0.5 * (a1 - a0) + rng.normal(size=3)  # touching a
+        expected = closest_points(a0[None], a1[None], b0, b1)
+        for got, want in zip(closest_points_one_to_many(a0, a1, b0, b1), expected):
+            np.testing.assert_allclose(got, want, atol=1e-12)
 
 
 def test_collision_pairs_are_pads_against_other_fingers(leap) -> None:
