@@ -13,6 +13,9 @@ topic                        schema                        content
 ===========================  ============================  ==========================================
 
 Messages are JSON, log times are the frames' host times in ns, chunks are zstd.
+Callers add channels of their own with ``add_channel`` (a topic and a JSON Schema)
+and ``write_message`` (``fsglove teleop --record`` writes the robot's commanded and
+measured joints that way, beside the glove data).
 A chunk is closed when it reaches ``chunk_size`` bytes or ``chunk_seconds`` of
 wall time, and written straight to the file descriptor, so a killed writer loses
 at most the open chunk.
@@ -119,6 +122,9 @@ class McapExporter(Exporter):
         self._writer.start(profile="fsglove", library=f"fsglove-exporters {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._channel_schema: dict[str, str] = {}
+        self._schema_bodies: dict[str, dict[str, Any]] = {}
+        self._custom: set[str] = set()
         self._sequence: dict[str, int] = {}
         self._scene = HandScene(self._models, self.mesh_period_ns)
         self._chunk_opened = time.monotonic()
@@ -136,23 +142,77 @@ class McapExporter(Exporter):
         """Store a calibration profile as ``fsglove.profile.<hand>`` metadata."""
         self._writer.add_metadata(PROFILE_METADATA_PREFIX + profile.hand.value, {"profile": json.dumps(profile.to_dict())})
 
-    def _channel(self, topic: str, schema: dict[str, Any]) -> int:
+    def _channel(self, topic: str, schema: Mapping[str, Any]) -> int:
         cid = self._channels.get(topic)
         if cid is None:
             name = schema["title"]
             if name not in self._schemas:
                 self._schemas[name] = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
+                self._schema_bodies[name] = dict(schema)
             cid = self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[name])
+            self._channel_schema[topic] = name
         return cid
 
-    def _add(self, topic: str, schema: dict[str, Any], time_ns: int, message: dict[str, Any]) -> None:
+    def add_channel(self, topic: str, schema: Mapping[str, Any]) -> None:
+        """Declare a JSON channel of the caller's own, for ``write_message``.
+
+        Args:
+            topic: MCAP topic, e.g. ``/robot/leap_right/commanded``. The exporter's own topics
+                (``topic_for``) are taken by their built-in schemas.
+            schema: A JSON Schema (draft 2020-12 object); its ``title`` names the MCAP schema
+                (``"fsglove.JointState"``). Two channels may share a title only with the same schema.
+
+        Declaring a topic again with the same schema does nothing; anything else is a ``ValueError``.
+        """
+        if self._closed:
+            raise ValueError(f"{self.path}: exporter is closed")
+        if not isinstance(topic, str) or not topic.startswith("/"):
+            raise ValueError(f"{self.path}: add_channel topic must be a string starting with '/', got {topic!r}")
+        if not isinstance(schema, Mapping) or not isinstance(schema.get("title"), str) or not schema["title"]:
+            raise ValueError(f"{self.path}: add_channel({topic!r}): schema must be a JSON Schema object with a non-empty 'title'")
+        name = schema["title"]
+        if name in self._schema_bodies and self._schema_bodies[name] != dict(schema):
+            raise ValueError(f"{self.path}: add_channel({topic!r}): schema {name!r} is already registered with a different body")
+        if topic in self._channel_schema:
+            if self._channel_schema[topic] != name:
+                raise ValueError(f"{self.path}: add_channel({topic!r}): topic already has schema {self._channel_schema[topic]!r}, not {name!r}")
+            return
+        if topic.startswith(("/glove/", "/tracker/", "/hand/")):
+            raise ValueError(f"{self.path}: add_channel({topic!r}): /glove/, /tracker/ and /hand/ topics are the exporter's own")
+        try:
+            json.dumps(dict(schema))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{self.path}: add_channel({topic!r}): schema is not JSON ({exc})") from None
+        self._channel(topic, schema)
+        self._custom.add(topic)
+
+    def write_message(self, topic: str, time_ns: int, message: Mapping[str, Any]) -> None:
+        """Append one JSON ``message`` to a channel declared with ``add_channel``.
+
+        Args:
+            topic: The declared topic.
+            time_ns: Log and publish time, host clock ns (the clock of the frames' ``host_time_ns``).
+            message: JSON-serialisable mapping (finite numbers only; NaN or infinity is a ``ValueError``).
+                It is not validated against the schema here (that costs more than the write).
+        """
+        if self._closed:
+            raise ValueError(f"{self.path}: exporter is closed")
+        if topic not in self._custom:
+            raise ValueError(f"{self.path}: write_message({topic!r}): no such channel; declare it with add_channel first")
+        try:
+            self._add(topic, self._schema_bodies[self._channel_schema[topic]], time_ns, message)
+        except TypeError as exc:
+            raise ValueError(f"{self.path}: {topic} message at {time_ns} ns is not JSON ({exc})") from None
+        self._flush_if_due()
+
+    def _add(self, topic: str, schema: Mapping[str, Any], time_ns: int, message: Mapping[str, Any]) -> None:
         cid = self._channel(topic, schema)
-        seq = self._sequence.get(topic, 0)
-        self._sequence[topic] = seq + 1
         try:
             data = dumps(message)
         except ValueError:
             raise ValueError(f"{self.path}: {topic} message at {time_ns} ns holds NaN or infinity; JSON cannot carry it") from None
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
         t = max(int(time_ns), 0)
         self._writer.add_message(cid, log_time=t, data=data, publish_time=t, sequence=seq)
         self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -170,6 +230,9 @@ class McapExporter(Exporter):
             self._add(topic_for("tracker", frame.body), RIGID_BODY_SCHEMA, frame.host_time_ns, encode_rigid_body(frame))
         else:
             raise TypeError(f"McapExporter.write: expected HandFrame, GloveFrame or RigidBodyPose, got {type(frame).__name__}")
+        self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
         if time.monotonic() - self._chunk_opened >= self.chunk_seconds:
             self.flush()
 

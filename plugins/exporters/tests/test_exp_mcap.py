@@ -229,3 +229,63 @@ def test_write_refuses_other_types(tmp_path):
     with McapExporter(str(tmp_path / "x.mcap")) as ex:
         with pytest.raises(TypeError, match="expected HandFrame, GloveFrame or RigidBodyPose, got str"):
             ex.write("frame")
+
+
+JOINTS_SCHEMA = {"title": "test.Joints", "type": "object",
+                 "properties": {"name": {"type": "array", "items": {"type": "string"}}, "position": {"type": "array", "items": {"type": "number"}}}}  # fmt: skip
+
+
+def test_custom_channels_read_back_beside_the_glove_frames(tmp_path, sim_right):
+    path = tmp_path / "custom.mcap"
+    frames = sim_right.frames[:30]
+    with McapExporter(str(path), {"profiles": sim_right.profile}) as ex:
+        ex.add_channel("/robot/test/commanded", JOINTS_SCHEMA)
+        ex.add_channel("/robot/test/measured", JOINTS_SCHEMA)  # a second channel on the same schema
+        ex.add_channel("/robot/test/commanded", JOINTS_SCHEMA)  # declaring again is harmless
+        for k, f in enumerate(frames):
+            ex.write(f)
+            ex.write_message("/robot/test/commanded", f.frame_time_ns + 1000, {"name": ["a", "b"], "position": [0.1 * k, -0.2]})
+            if k % 3 == 0:
+                ex.write_message("/robot/test/measured", f.frame_time_ns + 2000, {"name": ["a", "b"], "position": [0.1 * k - 0.01, -0.19]})
+        assert ex.counts["/robot/test/commanded"] == 30 and ex.counts["/robot/test/measured"] == 10
+    got: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        schemas = {s.name: json.loads(s.data) for s in reader.get_summary().schemas.values()}
+        for schema, channel, message in reader.iter_messages():
+            got.setdefault(channel.topic, []).append((schema.name, message.log_time, json.loads(message.data)))
+    assert schemas["test.Joints"] == JOINTS_SCHEMA
+    cmd, meas = got["/robot/test/commanded"], got["/robot/test/measured"]
+    assert [t for _, t, _ in cmd] == [f.frame_time_ns + 1000 for f in frames]
+    assert [m["position"][0] for _, _, m in cmd] == pytest.approx([0.1 * k for k in range(30)])
+    assert len(meas) == 10 and all(s == "test.Joints" for s, _, _ in cmd + meas)
+    for _, _, m in cmd + meas:
+        jsonschema.validate(m, JOINTS_SCHEMA)
+    assert len(got["/glove/right/imu"]) == 30
+    # The lossless reader still reads the glove frames and hands the custom messages over as plain JSON.
+    rec = Recording(str(path))
+    assert [m.value["position"][1] for m in rec.messages({"/robot/test/measured"})] == [-0.19] * 10
+
+
+def test_custom_channel_errors_name_the_topic(tmp_path):
+    ex = McapExporter(str(tmp_path / "bad.mcap"))
+    with pytest.raises(ValueError, match="no such channel"):
+        ex.write_message("/robot/x", 0, {"a": 1})
+    with pytest.raises(ValueError, match="non-empty 'title'"):
+        ex.add_channel("/robot/x", {"type": "object"})
+    with pytest.raises(ValueError, match="starting with '/'"):
+        ex.add_channel("robot/x", JOINTS_SCHEMA)
+    with pytest.raises(ValueError, match="exporter's own"):
+        ex.add_channel("/glove/right/imu", JOINTS_SCHEMA)
+    ex.add_channel("/robot/x", JOINTS_SCHEMA)
+    with pytest.raises(ValueError, match="different body"):
+        ex.add_channel("/robot/y", {**JOINTS_SCHEMA, "required": ["name"]})
+    with pytest.raises(ValueError, match="already has schema 'test.Joints'"):
+        ex.add_channel("/robot/x", {"title": "test.Other", "type": "object"})
+    with pytest.raises(ValueError, match=r"/robot/x message at 5 ns holds NaN"):
+        ex.write_message("/robot/x", 5, {"position": [float("nan")]})
+    with pytest.raises(ValueError, match=r"/robot/x message at 6 ns is not JSON"):
+        ex.write_message("/robot/x", 6, {"position": object()})
+    ex.close()
+    with pytest.raises(ValueError, match="closed"):
+        ex.write_message("/robot/x", 7, {"a": 1})
