@@ -55,6 +55,9 @@ class LiveFrame:
         tracker_pose: Dorsal tracker pose at the frame's time, when a tracker stage ran.
         hand: The calibrated hand frame, when a hand stage ran.
         robot: The retargeting result, when a retarget stage ran.
+        robot_command: The goal the robot output wrote for this frame (``RobotCommand``), when a robot stage ran
+            and its output tells; it is the previous frame's when this frame wrote none (torque off).
+        robot_telemetry: The robot output's latest measurement (``RobotTelemetry``) after this frame's command.
         taken_ns: When the pipeline took the frame from the source, ``time.monotonic_ns``.
         hand_ns: When the hand stage finished (the calibrated frame existed), ``time.monotonic_ns``.
         done_ns: When the last stage finished, ``time.monotonic_ns``.
@@ -65,6 +68,8 @@ class LiveFrame:
     tracker_pose: RigidBodyPose | None = None
     hand: Any = None
     robot: Any = None
+    robot_command: Any = None
+    robot_telemetry: Any = None
     taken_ns: int = 0
     hand_ns: int = 0
     done_ns: int = 0
@@ -148,17 +153,23 @@ class RobotStage:
     """Sends the retargeted joint positions to a robot output (``RobotOutput.command``).
 
     The command is in the stage path, not a sink: the robot gets each pose as soon as it is
-    retargeted, and the pipeline's latency ends when the goal was written.
+    retargeted, and the pipeline's latency ends when the goal was written. The goal written and
+    the latest measurement go on with the frame (``robot_command``, ``robot_telemetry``) for
+    the sinks that record them.
     """
 
     name = "robot"
 
     def __init__(self, output: Any) -> None:
         self.output = output
+        self._last_command = getattr(output, "last_command", None)
 
     def step(self, item: LiveFrame) -> LiveFrame:
         robot = item.robot
         self.output.command(robot.named() if hasattr(robot, "named") else robot, item.glove.frame_time_ns)
+        if self._last_command is not None:
+            item.robot_command = self._last_command()
+        item.robot_telemetry = self.output.telemetry()
         return item
 
 

@@ -170,16 +170,33 @@ class RobotTelemetry:
     """What a robot output last measured on its hardware.
 
     Attributes:
-        time_ns: Host time of the measurement, ns.
+        time_ns: Host time the measurement arrived, ns (``time.monotonic_ns`` clock, as frames' ``host_time_ns``).
         joint_names: Order of the arrays.
         positions: ``(J,)`` measured joint positions in the retargeter's (model) frame, rad.
         currents: ``(J,)`` motor currents, A (NaN where the hardware does not report one).
+        velocities: ``(J,)`` joint velocities, rad/s, or ``None`` where the hardware does not report them.
     """
 
     time_ns: int
     joint_names: tuple[str, ...]
     positions: Any
     currents: Any
+    velocities: Any = None
+
+
+@dataclass(frozen=True)
+class RobotCommand:
+    """The goal a robot output last sent to its hardware, after its safety layer (limits, slew).
+
+    Attributes:
+        time_ns: Host time the goal packet was written, ns (``time.monotonic_ns`` clock).
+        joint_names: Order of ``positions``.
+        positions: ``(J,)`` goal joint positions in the retargeter's (model) frame, rad.
+    """
+
+    time_ns: int
+    joint_names: tuple[str, ...]
+    positions: Any
 
 
 class RobotOutput(Plugin):
@@ -214,6 +231,10 @@ class RobotOutput(Plugin):
     @abc.abstractmethod
     def telemetry(self) -> RobotTelemetry | None:
         """The latest measurement, or ``None`` before the first."""
+
+    def last_command(self) -> RobotCommand | None:
+        """The latest goal written to the hardware, or ``None`` (none yet, or this output does not tell)."""
+        return None
 
     @abc.abstractmethod
     def stats(self) -> Mapping[str, Any]:

@@ -9,6 +9,8 @@ and switches torque off after 1 s. Ctrl-C, SIGTERM and any error leave through t
 ``close``, which switches torque off. It runs on the live pipeline (``fsglove_sdk.pipeline``):
 each glove frame is calibrated, retargeted and written to the bus in the main thread before
 the next is taken; the status line and ``--record`` are sinks in threads of their own.
+``--record`` writes the glove and hand frames and the robot's commanded and measured joints
+(``fsglove_sdk.robot_record``) into one MCAP file.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, ExporterSink, HandStage, Pipeline, RetargetStage, RobotStage, arrival_time_ns
+from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, HandStage, Pipeline, RetargetStage, RobotStage, arrival_time_ns
+from fsglove_sdk.robot_record import RobotRecordSink
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--port", required=True, help="serial port of the robot's bus (e.g. /dev/ttyUSB0, or fsglove sim-leap's pty)")
     p.add_argument("--output", help="robot-output plugin name (default: the one that drives --robot)")
     p.add_argument("--retargeter", default="mink", help="retargeter plugin name (default mink)")
-    p.add_argument("--record", help="also write the glove and hand frames to this .mcap file")
+    p.add_argument("--record", help="also write the glove and hand frames and the robot's commanded and measured joints to this .mcap file")
     p.add_argument("--dry-run", action="store_true", help="run everything but switch torque on")
     p.add_argument("--current-limit", type=int, help="servo current limit, mA (LEAP default 350; full motors ~550)")
     p.add_argument("--max-velocity", type=float, help="slew limit of every joint, rad/s (default 6)")
@@ -179,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
                     exporter = exporter_cls(args.record, {"profiles": [profile], "metadata": {"robot": args.robot, "port": args.port}})
                 except OSError as exc:
                     raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
-            sinks = [status] + ([ExporterSink(exporter, raw=True)] if exporter is not None else [])
+            sinks = [status] + ([RobotRecordSink(exporter, args.robot)] if exporter is not None else [])
             try:
                 with open_source(args.source) as source:
                     frames = iter(source.frames())

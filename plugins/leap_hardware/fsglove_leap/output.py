@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from fsglove_sdk.plugin_api import API_VERSION, RobotOutput, RobotTelemetry
+from fsglove_sdk.plugin_api import API_VERSION, RobotCommand, RobotOutput, RobotTelemetry
 
 from fsglove_leap import control_table as ct
 from fsglove_leap import leap_facts
@@ -91,6 +91,7 @@ class LeapHardwareOutput(RobotOutput):
         """The bus error that stopped the output, if any."""
         self._lock = threading.Lock()
         self._telemetry: RobotTelemetry | None = None
+        self._last_command: RobotCommand | None = None
         self._next_read = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -189,6 +190,7 @@ class LeapHardwareOutput(RobotOutput):
             try:
                 self.bus.sync_write_goals(ct.rad_to_ticks(goal))
                 self.last_goal_write_ns = time.perf_counter_ns()
+                self._last_command = RobotCommand(time.monotonic_ns(), self.joint_names, goal - leap_facts.HARDWARE_OFFSET_RAD)
                 self._read_present()
             except LeapBusError as exc:
                 self._fail(exc)
@@ -204,9 +206,10 @@ class LeapHardwareOutput(RobotOutput):
         present = self.bus.sync_read_present()
         if present is None:
             return None
-        pos, _, cur = present
+        pos, vel, cur = present
         motor = ct.ticks_to_rad(pos)
-        self._telemetry = RobotTelemetry(time.time_ns(), self.joint_names, motor - leap_facts.HARDWARE_OFFSET_RAD, cur * ct.CURRENT_UNIT_A)
+        self._telemetry = RobotTelemetry(time.monotonic_ns(), self.joint_names, motor - leap_facts.HARDWARE_OFFSET_RAD,
+                                         cur * ct.CURRENT_UNIT_A, vel * ct.VELOCITY_UNIT_RAD_S)  # fmt: skip
         return motor
 
     def _torque_off(self) -> None:
@@ -245,8 +248,12 @@ class LeapHardwareOutput(RobotOutput):
                     return
 
     def telemetry(self) -> RobotTelemetry | None:
-        """The latest present position (model frame, rad) and current (A) of every servo."""
+        """The latest present position (model frame, rad), velocity (rad/s) and current (A) of every servo."""
         return self._telemetry
+
+    def last_command(self) -> RobotCommand | None:
+        """The latest goal written by ``command`` (model frame, rad, after clamp and slew), with its write time."""
+        return self._last_command
 
     def stats(self) -> dict[str, Any]:
         """Bus counters, safety interventions, watchdog state and torque."""

@@ -32,21 +32,74 @@ def wait_for(predicate, timeout_s=30.0):
     return predicate()
 
 
-def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, capsys):
+def _read_take(path):
     from mcap.reader import make_reader
 
+    got = {}
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f, validate_crcs=True).iter_messages():
+            got.setdefault(channel.topic, []).append((schema.name, message.log_time, json.loads(message.data)))
+    return got
+
+
+TRACKING_TOL_RAD = 0.3
+"""Most a measured joint may trail the goal in force when it was read: the 6 rad/s slew limit
+against the simulated servo's 30 ms time constant and its 350 mA current cap (lag ≈ 0.18 rad),
+plus one stalled-loop step (0.12 rad)."""
+
+
+def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, capsys):
+    import jsonschema
+    import numpy as np
+
+    from fsglove_leap import leap_facts
+    from fsglove_sdk.robot_record import ROBOT_JOINT_STATE_SCHEMA
+
     take = tmp_path / "take.mcap"
+    frames = 150
     with SimulatedLeapBus() as sim:
         rc = main(["teleop", "--source", "sim", "--profile", profile_path, "--robot", "leap_right", "--port", sim.port,
-                   "--frames", "60", "--record", str(take)])  # fmt: skip
+                   "--frames", str(frames), "--record", str(take)])  # fmt: skip
         assert rc == 0, capsys.readouterr().err
-        assert len({g.time_s for g in sim.goals}) >= 60  # one sync write per frame (plus the start pose)
+        writes = sim.stats.sync_writes  # one per frame, plus the start pose
         assert not any(sim.torque().values())  # torque off on exit
         assert any(state == 1 for _, _, state in sim.torque_log)
-    assert "60 frames" in capsys.readouterr().err
-    with open(take, "rb") as f:
-        topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
-    assert any("imu" in t for t in topics) and any("pose" in t for t in topics)
+    assert f"{frames} frames" in capsys.readouterr().err
+    got = _read_take(take)
+    assert len(got["/glove/right/imu"]) == frames and len(got["/hand/right/pose"]) == frames
+    commanded, measured = got["/robot/leap_right/commanded"], got["/robot/leap_right/measured"]
+    # Commanded: every goal the frames wrote (the start pose is not a frame's), in write order.
+    assert len(commanded) == writes - 1 and frames - 5 <= len(commanded) <= frames
+    lower, upper = leap_facts.model_limits("leap_right")
+    for topic in (commanded, measured):
+        times = [t for _, t, _ in topic]
+        assert times == sorted(times) and len(set(times)) == len(times)
+        for schema, t, msg in topic:
+            assert schema == "fsglove.RobotJointState" and msg["name"] == list(leap_facts.JOINT_NAMES)
+            assert msg["timestamp"]["sec"] * 10**9 + msg["timestamp"]["nsec"] == t
+            jsonschema.validate(msg, ROBOT_JOINT_STATE_SCHEMA)
+    q_cmd = np.array([m["position"] for _, _, m in commanded])
+    t_cmd = np.array([t for _, t, _ in commanded])
+    assert np.all(q_cmd >= lower - 1e-9) and np.all(q_cmd <= upper + 1e-9)
+    # Measured: the 50 Hz telemetry read (one per two 100 Hz frames at most), with currents.
+    span_s = (t_cmd[-1] - t_cmd[0]) / 1e9
+    assert 0.4 * span_s * 50 <= len(measured) <= span_s * 50 + 3  # a read only when a frame comes: stalls cost reads
+    q_meas = np.array([m["position"] for _, _, m in measured])
+    t_meas = np.array([t for _, t, _ in measured])
+    cur = np.array([m["current"] for _, _, m in measured])
+    assert np.all(q_meas >= lower - 0.01) and np.all(q_meas <= upper + 0.01)  # 0.01 rad: a few ticks
+    assert np.all(np.abs(cur) <= 0.35 + 0.011)  # the current limit (plus the idle current)
+    assert len(got["/glove/right/imu"][0][2]["samples"]) == 16
+    # The servos track the goals: each measurement against the goal in force when it was read.
+    k = np.searchsorted(t_cmd, t_meas, side="right") - 1
+    valid = k >= 0
+    err = np.abs(q_meas[valid] - q_cmd[k[valid]])
+    assert err.max() < TRACKING_TOL_RAD, err.max()
+    assert np.median(err) < 0.1  # mostly the startup ramp: 1 rad/s × 30 ms
+    moving = np.ptp(q_cmd, axis=0) > 0.2
+    assert moving.any()
+    for j in np.flatnonzero(moving):
+        assert np.corrcoef(q_meas[valid, j], q_cmd[k[valid], j])[0, 1] > 0.9
 
 
 def test_teleop_missing_servo_is_one_line(profile_path, capsys):
