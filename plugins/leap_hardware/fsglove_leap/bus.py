@@ -9,6 +9,7 @@ or a port that disappears raises ``LeapBusError`` with a one-line message naming
 from __future__ import annotations
 
 import termios
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,6 +38,7 @@ class BusCounters:
     rx_timeout: int = 0
     rx_other: int = 0
     servo_errors: int = 0
+    reads_dropped: int = 0
 
 
 class _Port(dxl.PortHandler):
@@ -77,6 +79,7 @@ class DynamixelBus:
         self.port_name = port
         self.ids = tuple(int(i) for i in ids)
         self.baudrate = baudrate
+        self.latency_timer_ms = latency_timer_ms
         self.counters = BusCounters()
         self._port = _Port(port, latency_timer_ms)
         self._ph = dxl.PacketHandler(2.0)
@@ -88,6 +91,9 @@ class DynamixelBus:
         for i in self.ids:
             self._present.addParam(i)
         self.is_open = False
+        self.read_pending = False
+        """A Sync Read was requested and its replies are not collected yet."""
+        self._requested_at = 0.0
 
     def _lost(self, exc: BaseException) -> LeapBusError:
         return LeapBusError(f"{self.port_name}: serial port lost ({exc}); is the adapter unplugged?")
@@ -131,6 +137,7 @@ class DynamixelBus:
         A lost, late or corrupt status packet is retried (``attempts`` tries; a write is idempotent);
         a servo that answers with an error byte is not.
         """
+        self.drop_pending_read()
         ids = self.ids if ids is None else tuple(ids)
         vals = [int(values)] * len(ids) if np.ndim(values) == 0 else [int(v) for v in values]
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[reg.size]
@@ -150,15 +157,28 @@ class DynamixelBus:
                 self.counters.servo_errors += 1
                 raise LeapBusError(f"{self.port_name}: servo {i} refused {reg.name} = {v} ({self._ph.getRxPacketError(error)})")
 
+    def drop_pending_read(self) -> None:
+        """Forget a requested Sync Read whose replies will not be collected (the next packet clears them)."""
+        if self.read_pending:
+            # Half duplex: let the servos finish their replies on the wire before anything else goes out.
+            quiet_at = self._requested_at + self.reply_time_s
+            if (now := time.monotonic()) < quiet_at:
+                time.sleep(quiet_at - now)
+            self.read_pending = False
+            self._port.is_using = False  # the SDK keeps the port busy until the replies are read
+            self.counters.reads_dropped += 1
+
     def broadcast_torque_off(self) -> None:
-        """One broadcast Torque Enable = 0 packet (no status packets come back)."""
+        """One broadcast Torque Enable = 0 packet (no status packets come back); a pending read is dropped."""
+        self.drop_pending_read()
         try:
             self._ph.write1ByteTxOnly(self._port, dxl.BROADCAST_ID, ct.TORQUE_ENABLE.address, 0)
         except _IO_ERRORS as exc:
             raise self._lost(exc) from None
 
     def sync_write_goals(self, ticks: np.ndarray) -> None:
-        """One Sync Write of Goal Position (ticks, one per id)."""
+        """One Sync Write of Goal Position (ticks, one per id); collect a pending read first, or it is dropped."""
+        self.drop_pending_read()
         for i, t in zip(self.ids, ticks.tolist()):
             self._goal.changeParam(i, list(ct.to_unsigned(t, 4).to_bytes(4, "little")))
         try:
@@ -171,8 +191,51 @@ class DynamixelBus:
 
     def sync_read_present(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``(position ticks, velocity units, current mA)`` per id, or ``None`` (counted) when a status packet failed."""
+        return self.collect_present() if self.request_present() else None
+
+    @property
+    def reply_bytes(self) -> int:
+        """Bytes of the status packets of one present-block Sync Read (without byte stuffing)."""
+        return len(self.ids) * (11 + ct.PRESENT_BLOCK.size)
+
+    @property
+    def reply_time_s(self) -> float:
+        """Wire time of the status packets of one present-block Sync Read, s (no USB latency)."""
+        return self.reply_bytes * 10 / self.baudrate
+
+    def replies_arrived(self) -> bool:
+        """Whether the status packets of the pending read are all in the host's buffer (a cheap ioctl, no read)."""
         try:
-            result = self._present.txRxPacket()
+            return self._port.ser.in_waiting >= self.reply_bytes
+        except _IO_ERRORS as exc:
+            raise self._lost(exc) from None
+
+    def request_present(self) -> bool:
+        """Send the Sync Read instruction of the present block; ``collect_present`` takes the replies.
+
+        Nothing else may be sent before they are collected (a new packet clears what has arrived).
+        False (counted) when the instruction could not be sent.
+        """
+        try:
+            result = self._present.txPacket()
+        except _IO_ERRORS as exc:
+            raise self._lost(exc) from None
+        if result != dxl.COMM_SUCCESS:
+            self.counters.rx_other += 1
+            return False
+        self.read_pending = True
+        self._requested_at = time.monotonic()
+        return True
+
+    def collect_present(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The replies to ``request_present``: like ``sync_read_present``.
+
+        Waits for status packets still on their way, up to the SDK's packet timeout counted from
+        the request (wire time + twice the USB latency timer + 2 ms).
+        """
+        self.read_pending = False
+        try:
+            result = self._present.rxPacket()
         except _IO_ERRORS as exc:
             raise self._lost(exc) from None
         if result != dxl.COMM_SUCCESS:

@@ -6,9 +6,12 @@ servos' own Min/Max Position Limit (a second, hardware-side clamp), Goal Current
 position gains; read the pose, write it (clipped into the limits) as the first goal, torque on.
 ``command`` (per frame, in the caller's thread): model angles → motor angles (+π), the safety
 layer (clamp, slew; the first commands ramp slowly from the measured pose), one Sync Write of
-Goal Position; every ``1/telemetry_hz`` s a Sync Read of current, velocity and position. A
-watchdog thread holds the last goal when commands stop for ``hold_after_s`` and switches torque
-off after ``torque_off_after_s``. ``close`` (also on exceptions, Ctrl-C and SIGTERM through the
+Goal Position; every ``1/telemetry_hz`` s the Sync Read instruction of current, velocity and
+position goes out behind the goal, and the output's background thread collects the replies
+once their wire time (plus the USB latency timer) has passed, so the goal path does not wait
+for status packets (a frame that comes first collects them before its goal). The same thread
+is the watchdog: it holds the last goal when commands stop for ``hold_after_s`` and switches
+torque off after ``torque_off_after_s``. ``close`` (also on exceptions, Ctrl-C and SIGTERM through the
 caller's ``with`` block, and at interpreter exit) switches torque off. ``dry_run`` does all of
 it except switching torque on.
 """
@@ -36,6 +39,9 @@ _OPTION_TYPES: dict[str, type] = {
     "ramp_velocity": float, "hold_after_s": float, "torque_off_after_s": float, "telemetry_hz": float,
     "watchdog_period_s": float, "latency_timer_ms": float, "dry_run": bool,
 }  # fmt: skip
+
+REPLY_POLL_S = 0.0005
+"""How often the background thread looks whether a telemetry read's replies have all arrived, s."""
 
 
 class LeapHardwareOutput(RobotOutput):
@@ -94,6 +100,7 @@ class LeapHardwareOutput(RobotOutput):
         self._last_command: RobotCommand | None = None
         self._next_read = 0.0
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
         self._started = False
@@ -138,7 +145,7 @@ class LeapHardwareOutput(RobotOutput):
             self.bus.write(ct.POSITION_P_GAIN, s.p_gain)
             self.bus.write(ct.POSITION_I_GAIN, s.i_gain)
             self.bus.write(ct.POSITION_D_GAIN, s.d_gain)
-            measured = self._read_present(force=True)
+            measured = self._read_present()
             if measured is None:
                 raise LeapBusError(f"{self.bus.port_name}: could not read the servos' present position "
                                    f"({self.bus.counters.rx_corrupt} corrupt, {self.bus.counters.rx_timeout} missing status packets)")  # fmt: skip
@@ -159,6 +166,7 @@ class LeapHardwareOutput(RobotOutput):
             return
         self._closed = True
         self._stop.set()
+        self._wake.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
         with self._lock:
@@ -184,26 +192,28 @@ class LeapHardwareOutput(RobotOutput):
         if self._closed or not self._started:
             raise RuntimeError("LeapHardwareOutput.command needs start() first and no close()")
         with self._lock:
-            goal = self.safety.command(motor_rad, self.clock())
-            if goal is None:
-                return
             try:
+                if self.bus.read_pending:  # replies the background thread has not taken yet (normally it has)
+                    self._collect()
+                goal = self.safety.command(motor_rad, self.clock())
+                if goal is None:
+                    return
                 self.bus.sync_write_goals(ct.rad_to_ticks(goal))
                 self.last_goal_write_ns = time.perf_counter_ns()
                 self._last_command = RobotCommand(time.monotonic_ns(), self.joint_names, goal - leap_facts.HARDWARE_OFFSET_RAD)
-                self._read_present()
+                # The telemetry read goes out behind the goal; the background thread collects its
+                # replies once they are due, so the goal path never waits for status packets.
+                if self.clock() >= self._next_read and self.bus.request_present():
+                    self._next_read = self.clock() + self.telemetry_period_s
+                    self._wake.set()
             except LeapBusError as exc:
                 self._fail(exc)
                 raise
 
     # -- telemetry and watchdog ------------------------------------------------------------
 
-    def _read_present(self, force: bool = False) -> np.ndarray | None:
-        now = self.clock()
-        if not force and now < self._next_read:
-            return None
-        self._next_read = now + self.telemetry_period_s
-        present = self.bus.sync_read_present()
+    def _collect(self) -> np.ndarray | None:
+        present = self.bus.collect_present()
         if present is None:
             return None
         pos, vel, cur = present
@@ -211,6 +221,13 @@ class LeapHardwareOutput(RobotOutput):
         self._telemetry = RobotTelemetry(time.monotonic_ns(), self.joint_names, motor - leap_facts.HARDWARE_OFFSET_RAD,
                                          cur * ct.CURRENT_UNIT_A, vel * ct.VELOCITY_UNIT_RAD_S)  # fmt: skip
         return motor
+
+    def _read_present(self) -> np.ndarray | None:
+        """A blocking telemetry read (start, and while the watchdog holds or has switched torque off)."""
+        if self.bus.read_pending:
+            self._collect()
+        self._next_read = self.clock() + self.telemetry_period_s
+        return self._collect() if self.bus.request_present() else None
 
     def _torque_off(self) -> None:
         if not self.bus.is_open:
@@ -232,7 +249,32 @@ class LeapHardwareOutput(RobotOutput):
         self._torque_off()
 
     def _watch(self) -> None:
-        while not self._stop.wait(self.watchdog_period_s):
+        # Wakes every watchdog period, and after each telemetry request to collect its replies:
+        # it sleeps their wire time, then looks every REPLY_POLL_S whether all have arrived (the
+        # USB adapter may hold the tail for its latency timer), up to the SDK's own timeout.
+        give_up_s = self.bus.reply_time_s + 2.0 * self.bus.latency_timer_ms / 1e3 + 2e-3
+        while True:
+            requested = self._wake.wait(self.watchdog_period_s)
+            if self._stop.is_set():
+                return
+            if requested:
+                self._wake.clear()
+                t0 = time.monotonic()
+                time.sleep(self.bus.reply_time_s)
+                try:
+                    while self.bus.read_pending and not self.bus.replies_arrived() and time.monotonic() - t0 < give_up_s:
+                        time.sleep(REPLY_POLL_S)
+                except LeapBusError:
+                    pass  # the collect below meets the lost port under the lock and fails the output
+                with self._lock:
+                    if self._closed or self.error is not None:
+                        return
+                    try:
+                        if self.bus.read_pending:
+                            self._collect()
+                    except LeapBusError as exc:
+                        self._fail(exc)
+                        return
             state = self.safety.tick(self.clock())
             if state is WatchState.ACTIVE:
                 continue
@@ -242,7 +284,8 @@ class LeapHardwareOutput(RobotOutput):
                 try:
                     if state is WatchState.TORQUE_OFF and self.torque_on:
                         self._torque_off()
-                    self._read_present()
+                    if self.clock() >= self._next_read:
+                        self._read_present()
                 except LeapBusError as exc:
                     self._fail(exc)
                     return
@@ -262,7 +305,7 @@ class LeapHardwareOutput(RobotOutput):
             "watchdog": self.safety.watchdog.state(self.clock()).value if self._started else "idle",
             "torque": "on" if self.torque_on else ("dry-run" if self.dry_run else "off"),
             "goal_writes": c.goal_writes, "reads_ok": c.reads_ok, "status_corrupt": c.rx_corrupt,
-            "status_missing": c.rx_timeout, "status_other": c.rx_other, "servo_errors": c.servo_errors,
+            "status_missing": c.rx_timeout, "status_other": c.rx_other, "reads_dropped": c.reads_dropped, "servo_errors": c.servo_errors,
             "clamped_joints": s.clamped_joints, "slewed_commands": s.slewed_commands,
             "ignored_after_torque_off": s.ignored_after_torque_off,
             "error": str(self.error) if self.error else "",

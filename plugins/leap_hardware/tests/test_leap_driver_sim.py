@@ -187,3 +187,38 @@ def test_dry_run_never_enables_torque(sim):
             out.command(FLAT)
         assert out.stats()["torque"] == "dry-run" and out.bus.counters.goal_writes == 11
     assert all(state == 0 for _, _, state in sim.torque_log)
+
+
+def test_telemetry_read_is_split_from_the_goal_write(sim):
+    from fsglove_leap.bus import DynamixelBus
+
+    bus = DynamixelBus(sim.port, range(16))
+    bus.open()
+    try:
+        assert bus.request_present() and bus.read_pending  # the instruction went out; nothing was read
+        assert wait_for(bus.replies_arrived)  # all 16 status packets wait in the host's buffer
+        pos, _, cur = bus.collect_present()
+        assert not bus.read_pending and bus.counters.reads_ok == 1
+        assert np.allclose(ct.ticks_to_rad(pos), math.pi + 0.4, atol=2e-3) and np.all(cur == 0)
+        # A packet sent while a read is pending drops it (counted): the port is not left busy.
+        assert bus.request_present()
+        bus.sync_write_goals(np.full(16, 2048))
+        assert bus.counters.reads_dropped == 1 and not bus.read_pending
+        assert wait_for(lambda: sim.stats.sync_writes >= 1)
+        assert bus.sync_read_present() is not None and bus.counters.reads_ok == 2
+    finally:
+        bus.close()
+
+
+def test_the_background_thread_collects_telemetry_and_torque_off_beats_a_pending_read(sim):
+    with LeapHardwareOutput("leap_right", sim.port, telemetry_hz=1000.0) as out:
+        out.start()
+        before = out.bus.counters.reads_ok
+        for _ in range(20):
+            out.command(FLAT)  # every command requests a read (1 kHz), the next collects it if the thread has not
+            time.sleep(0.01)
+        assert wait_for(lambda: out.bus.counters.reads_ok >= before + 15)
+        assert out.telemetry().time_ns > out.last_command().time_ns - 20_000_000
+        assert out.bus.request_present()  # a read nobody will collect (the thread was not woken)
+    # close right behind the request: the torque-off broadcast and the confirmed writes still go out.
+    assert not any(sim.torque().values()) and out.bus.counters.reads_dropped >= 1
