@@ -14,6 +14,7 @@ Run: ``python benchmarks/bench_teleop.py [--duration 60] [--json out.json]``.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -63,6 +64,25 @@ def _paced(frames, rate_hz: float, arrivals: dict[int, int]):
         yield frame
 
 
+class _GcPauses:
+    """Collector pauses in the benchmark's process (``gc.callbacks``), ns, by generation."""
+
+    def __init__(self) -> None:
+        self.ns: list[tuple[int, int]] = []
+        self._t0 = 0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter_ns()
+        else:
+            self.ns.append((info["generation"], time.perf_counter_ns() - self._t0))
+
+    def summary(self, generation: int) -> tuple[int, float]:
+        """Count and longest pause (ms) of ``generation``'s collections."""
+        ns = [d for g, d in self.ns if g == generation]
+        return len(ns), max(ns, default=0) / 1e6
+
+
 def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of glove frames (default 60)")
@@ -84,6 +104,17 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         command = _Timed(output, "command")
         arrivals: dict[int, int] = {}
         write_ns: list[int] = []
+        frame_cpu_ns: list[int] = []
+        cpu_start = [0]
+
+        class _Begin:
+            """Marks the thread's CPU clock as a frame enters the stages."""
+
+            name = "begin"
+
+            def step(self, item):
+                cpu_start[0] = time.thread_time_ns()
+                return item
 
         class _AfterCommand:
             """Time from the command's start to its goal packet written (none once the watchdog switched torque off)."""
@@ -93,13 +124,20 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             def step(self, item):
                 if output.last_goal_write_ns >= command.started[-1]:
                     write_ns.append(output.last_goal_write_ns - command.started[-1])
+                frame_cpu_ns.append(time.thread_time_ns() - cpu_start[0])
                 return item
 
         with output:
             output.start()
             pipeline = teleop_pipeline(tracker, retargeter, command, arrival_ns=lambda f: arrivals[id(f)])
+            pipeline.stages.insert(0, _Begin())
             pipeline.stages.append(_AfterCommand())
-            report = pipeline.run(_paced(rec.frames, args.rate, arrivals))
+            gc_pauses = _GcPauses()
+            gc.callbacks.append(gc_pauses)
+            try:
+                report = pipeline.run(_paced(rec.frames, args.rate, arrivals))
+            finally:
+                gc.callbacks.remove(gc_pauses)
             bus = output.stats()
     finally:
         sim.terminate()
@@ -109,14 +147,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         a = np.asarray(ns) / 1e6
         return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
 
+    # Every frame passes every stage (no max age here), so the per-call lists line up with the frames.
+    rest_wall = (report.latency_ns - np.asarray(retargeter.ns)).tolist()
+    rest_cpu = (np.asarray(frame_cpu_ns) - np.asarray(retargeter.cpu_ns)).tolist()
     cpu = {"tracker (HandTracker.process)": pct(tracker.cpu_ns), "retarget (mink)": pct(retargeter.cpu_ns),
-           "safety + sync write + 50 Hz read": pct(command.cpu_ns),
-           "frame arrival → goal written": pct(np.add(np.add(tracker.cpu_ns, retargeter.cpu_ns), command.cpu_ns).tolist())}  # fmt: skip
+           "safety + sync write + 50 Hz read": pct(command.cpu_ns), "everything but the retargeter": pct(rest_cpu),
+           "frame arrival → goal written": pct(frame_cpu_ns)}  # fmt: skip
     rows = {"tracker (HandTracker.process)": pct(tracker.ns), "retarget (mink)": pct(retargeter.ns),
-            "safety + sync write": pct(write_ns),
-            "safety + sync write + 50 Hz read": pct(command.ns), "frame arrival → goal written": pct(report.latency_ns.tolist())}  # fmt: skip
+            "safety + sync write": pct(write_ns), "safety + sync write + 50 Hz read": pct(command.ns),
+            "everything but the retargeter": pct(rest_wall), "frame arrival → goal written": pct(report.latency_ns.tolist())}  # fmt: skip
+    loadavg = os.getloadavg()
     print(f"bench_teleop: {report.frames_out} frames at {args.rate:g} Hz over {args.duration:g} s, simulated LEAP bus in its own process, "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
+          f"load average {loadavg[0]:.1f} (1 min) / {loadavg[1]:.1f} (5 min) on {os.cpu_count()} CPUs")  # fmt: skip
     print("wall: elapsed time (includes waiting for a CPU); cpu: this thread's CPU time, which load does not stretch")
     print(f"{'stage':36s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'cpu p50':>8s} {'cpu p99':>8s}")
     for name, (p50, p99, mx) in rows.items():
@@ -124,17 +166,27 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(f"{name:36s} {p50:8.3f} {p99:8.3f} {mx:8.3f} {c50:8.3f} {c99:8.3f}")
     print(f"bus: {bus['goal_writes']} goal writes, {bus['reads_ok']} telemetry reads, {bus['status_corrupt']} corrupt / "
           f"{bus['status_missing']} missing status packets; watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
+    gc_counts = {g: gc_pauses.summary(g) for g in range(3)}
+    print("garbage collections during the run: " + ", ".join(f"gen {g} {n} (longest {mx:.2f} ms)" for g, (n, mx) in gc_counts.items()))
     total = rows["frame arrival → goal written"]
+    rest = rows["everything but the retargeter"]
     result = {
         "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration,
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
+        "retarget_p99_ms": rows["retarget (mink)"][1], "retarget_cpu_p50_ms": cpu["retarget (mink)"][0],
+        "retarget_cpu_p99_ms": cpu["retarget (mink)"][1],
+        "rest_p50_ms": rest[0], "rest_p99_ms": rest[1],
+        "rest_cpu_p50_ms": cpu["everything but the retargeter"][0], "rest_cpu_p99_ms": cpu["everything but the retargeter"][1],
         "write_p50_ms": rows["safety + sync write"][0], "write_p99_ms": rows["safety + sync write"][1],
         "command_p50_ms": rows["safety + sync write + 50 Hz read"][0], "command_p99_ms": rows["safety + sync write + 50 Hz read"][1],
+        "command_cpu_p50_ms": cpu["safety + sync write + 50 Hz read"][0], "command_cpu_p99_ms": cpu["safety + sync write + 50 Hz read"][1],
         "frame_to_goal_cpu_p50_ms": cpu["frame arrival → goal written"][0],
         "frame_to_goal_cpu_p99_ms": cpu["frame arrival → goal written"][1],
+        "telemetry_reads": bus["reads_ok"], "gc_collections": {str(g): n for g, (n, _) in gc_counts.items()},
+        "gc_longest_ms": max(mx for _, mx in gc_counts.values()),
         "watchdog": bus["watchdog"], "goal_writes": bus["goal_writes"],
-        "load_average": os.getloadavg()[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,
+        "load_average": loadavg[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,
     }  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
