@@ -15,6 +15,10 @@ topic                           content
 Positions are in the retargeter's (model) frame, rad (a LEAP motor angle is that + π);
 velocities rad/s; currents A. Times are host ``time.monotonic_ns``, the clock of the glove
 frames' ``host_time_ns``, so the channels line up with ``/glove/<hand>/imu``.
+
+``teleop_record_sinks`` builds the recording inside a ``ProcessSink`` child: the MCAP
+encoding (1–14 ms of Python per frame, the mesh frames the most) then never holds the
+interpreter the live loop needs; the loop's side pays one pickle per frame.
 """
 
 from __future__ import annotations
@@ -110,3 +114,14 @@ class RobotRecordSink(ExporterSink):
             msg = joint_state_message(tel.time_ns, tel.joint_names, tel.positions, tel.velocities, tel.currents)
             self.exporter.write_message(self.measured_topic, tel.time_ns, msg)
             self.measured += 1
+
+
+def teleop_record_sinks(path: str, profile_path: str, robot: str, metadata: dict[str, str]) -> list[RobotRecordSink]:
+    """``fsglove teleop --record``'s sink (a ``ProcessSink`` factory): the MCAP exporter at ``path`` with the
+    profile at ``profile_path`` and ``metadata`` in its metadata, and ``robot``'s joint channels."""
+    from fsglove_sdk.calibration.profile import load_profile
+    from fsglove_sdk.plugin_api import GROUP_EXPORTERS
+    from fsglove_sdk.registry import load
+
+    exporter = load(GROUP_EXPORTERS, "mcap")(path, {"profiles": [load_profile(profile_path)], "metadata": metadata})
+    return [RobotRecordSink(exporter, robot)]

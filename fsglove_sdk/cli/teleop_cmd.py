@@ -16,6 +16,7 @@ the next is taken; the status line and ``--record`` are sinks in threads of thei
 from __future__ import annotations
 
 import argparse
+import gc
 import itertools
 import signal
 import sys
@@ -26,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, HandStage, Pipeline, RetargetStage, RobotStage, arrival_time_ns
-from fsglove_sdk.robot_record import RobotRecordSink
+from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, HandStage, Pipeline, ProcessSink, RetargetStage, RobotStage, arrival_time_ns
+from fsglove_sdk.robot_record import teleop_record_sinks
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -122,6 +123,17 @@ def teleop_pipeline(tracker: Any, retargeter: Any, output: Any, sinks: Sequence[
     return Pipeline(stages, sinks, max_frames=max_frames or None, max_age_s=max_age_s, arrival_ns=arrival_ns or arrival_time_ns)
 
 
+def freeze_startup_heap() -> None:
+    """Put every object alive now (hand model, MuJoCo, the retargeter) out of the collector's reach.
+
+    A full collection of the teleop process's heap (~10^5 objects) costs about 60 ms of CPU, a
+    stall the watchdog would see; frozen, a collection in the live loop only looks at what the
+    loop itself allocated (µs).
+    """
+    gc.collect()
+    gc.freeze()
+
+
 def _options(args: argparse.Namespace, CliError: type) -> dict[str, Any]:
     options: dict[str, Any] = {}
     for item in args.option:
@@ -172,17 +184,20 @@ def run(args: argparse.Namespace) -> int:
     tracker = HandTracker(profile, model)
     console_err = sys.stderr
     previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
-    exporter = None
     status = StatusSink(output, console_err)
     report = None
+    record = None
     try:
         with output:
             if exporter_cls is not None:
                 try:
-                    exporter = exporter_cls(args.record, {"profiles": [profile], "metadata": {"robot": args.robot, "port": args.port}})
+                    open(args.record, "wb").close()  # a path that cannot be written fails here, in one line
                 except OSError as exc:
                     raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
-            sinks = [status] + ([RobotRecordSink(exporter, args.robot)] if exporter is not None else [])
+                # The recording works in a process of its own (see fsglove_sdk.robot_record).
+                metadata = {"robot": args.robot, "port": args.port}
+                record = ProcessSink(teleop_record_sinks, (args.record, args.profile, args.robot, metadata), name="record")
+            sinks = [status] + ([record] if record is not None else [])
             try:
                 with open_source(args.source) as source:
                     frames = iter(source.frames())
@@ -197,7 +212,12 @@ def run(args: argparse.Namespace) -> int:
                     mode = " (dry run: torque stays off)" if args.dry_run else ""
                     print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
                     pipeline = teleop_pipeline(tracker, retargeter, output, sinks, args.frames, args.max_age or None)
-                    report = pipeline.run(itertools.chain([first], frames))
+                    freeze_startup_heap()
+                    record = None  # the pipeline closes its sinks from here on
+                    try:
+                        report = pipeline.run(itertools.chain([first], frames))
+                    finally:
+                        gc.unfreeze()
             except (PluginError, ValueError, TimeoutError) as exc:
                 raise CommandFailed(f"--source {args.source}: {exc}") from None
             except RuntimeError as exc:
@@ -205,6 +225,12 @@ def run(args: argparse.Namespace) -> int:
                     raise
                 # The robot output's bus failed (port lost, servo gone); close() still tries torque off.
                 raise CommandFailed(f"{exc} (torque off attempted)") from None
+            finally:
+                if record is not None:  # never handed to a pipeline: finish its file
+                    try:
+                        record.close()
+                    except RuntimeError:
+                        pass
     except KeyboardInterrupt:
         print("stopping: torque off", file=console_err, flush=True)
     finally:

@@ -43,6 +43,9 @@ _OPTION_TYPES: dict[str, type] = {
 REPLY_POLL_S = 0.0005
 """How often the background thread looks whether a telemetry read's replies have all arrived, s."""
 
+START_READ_ATTEMPTS = 5
+"""Tries of the present-pose read that the startup ramp begins from."""
+
 
 class LeapHardwareOutput(RobotOutput):
     """Drives a LEAP hand (16 XC330 servos on one U2D2) from retargeted joint positions.
@@ -145,7 +148,10 @@ class LeapHardwareOutput(RobotOutput):
             self.bus.write(ct.POSITION_P_GAIN, s.p_gain)
             self.bus.write(ct.POSITION_I_GAIN, s.i_gain)
             self.bus.write(ct.POSITION_D_GAIN, s.d_gain)
-            measured = self._read_present()
+            # A late status packet (a busy host) costs a try, like the register writes above.
+            for _ in range(START_READ_ATTEMPTS):
+                if (measured := self._read_present()) is not None:
+                    break
             if measured is None:
                 raise LeapBusError(f"{self.bus.port_name}: could not read the servos' present position "
                                    f"({self.bus.counters.rx_corrupt} corrupt, {self.bus.counters.rx_timeout} missing status packets)")  # fmt: skip

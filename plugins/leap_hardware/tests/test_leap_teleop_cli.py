@@ -109,6 +109,15 @@ def test_teleop_missing_servo_is_one_line(profile_path, capsys):
     assert len(err) == 1 and "servo ID 7" in err[0] and err[0].startswith("fsglove teleop: error:")
 
 
+def test_teleop_unwritable_record_is_one_line_before_torque(profile_path, tmp_path, capsys):
+    with SimulatedLeapBus() as sim:
+        bad = str(tmp_path / "no-such-dir" / "take.mcap")
+        assert main(["teleop", "--source", "sim", "--profile", profile_path, "--port", sim.port, "--record", bad]) == 2
+        assert not any(state == 1 for _, _, state in sim.torque_log)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{bad}: cannot write" in err[0]
+
+
 def test_teleop_wrong_port_is_one_line(profile_path, capsys):
     assert main(["teleop", "--source", "sim", "--profile", profile_path, "--port", "/dev/fsglove-nope", "--frames", "5"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
