@@ -8,7 +8,10 @@ at 50 Hz on the same bus. Latency runs from the moment a frame is handed over to
 the robot stage (the goal packet's write has returned). The per-stage columns come from the same frames, so a busy
 machine shows up in every column at once.
 
-Run: ``python benchmarks/bench_teleop.py [--duration 60] [--json out.json]``.
+With ``--record take.mcap`` the run has ``fsglove teleop``'s sinks too: the status line and the
+recording (in its own process).
+
+Run: ``python benchmarks/bench_teleop.py [--duration 60] [--record take.mcap] [--json out.json]``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import time
 
 import numpy as np
 
-from fsglove_sdk.cli.teleop_cmd import teleop_pipeline
+from fsglove_sdk.cli.teleop_cmd import StatusSink, freeze_startup_heap, teleop_pipeline
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand_stream import HandTracker
 from fsglove_sdk.plugin_api import GROUP_RETARGETERS, GROUP_ROBOT_OUTPUTS
@@ -88,6 +91,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of glove frames (default 60)")
     parser.add_argument("--rate", type=float, default=100.0, help="glove frame rate, Hz (default 100)")
     parser.add_argument("--json", help="write the results to this JSON file")
+    parser.add_argument("--record", help="also run fsglove teleop's sinks: the status line and --record into this .mcap")
     args = parser.parse_args(argv)
 
     from fsglove_exporters.simdata import simulate_glove_frames
@@ -129,9 +133,20 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
         with output:
             output.start()
-            pipeline = teleop_pipeline(tracker, retargeter, command, arrival_ns=lambda f: arrivals[id(f)])
+            sinks = []
+            if args.record:
+                from fsglove_sdk.pipeline import ProcessSink
+                from fsglove_sdk.robot_record import teleop_record_sinks
+
+                profile_path = args.record + ".profile.json"
+                with open(profile_path, "w") as f:
+                    json.dump(rec.profile.to_dict(), f)
+                sinks = [StatusSink(output, open(os.devnull, "w")),
+                         ProcessSink(teleop_record_sinks, (args.record, profile_path, "leap_right", {"port": port}), name="record")]  # fmt: skip
+            pipeline = teleop_pipeline(tracker, retargeter, command, sinks, arrival_ns=lambda f: arrivals[id(f)])
             pipeline.stages.insert(0, _Begin())
             pipeline.stages.append(_AfterCommand())
+            freeze_startup_heap()  # as fsglove teleop does
             gc_pauses = _GcPauses()
             gc.callbacks.append(gc_pauses)
             try:
@@ -165,13 +180,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         c50, c99 = cpu[name][:2] if name in cpu else (float("nan"), float("nan"))
         print(f"{name:36s} {p50:8.3f} {p99:8.3f} {mx:8.3f} {c50:8.3f} {c99:8.3f}")
     print(f"bus: {bus['goal_writes']} goal writes, {bus['reads_ok']} telemetry reads, {bus['status_corrupt']} corrupt / "
-          f"{bus['status_missing']} missing status packets; watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
+          f"{bus['status_missing']} missing status packets, {bus['reads_dropped']} reads dropped for a goal; "
+          f"watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
+    if args.record:
+        print(f"sinks: dropped {report.sink_dropped}, errors {report.sink_errors or 'none'}")
     gc_counts = {g: gc_pauses.summary(g) for g in range(3)}
     print("garbage collections during the run: " + ", ".join(f"gen {g} {n} (longest {mx:.2f} ms)" for g, (n, mx) in gc_counts.items()))
     total = rows["frame arrival → goal written"]
     rest = rows["everything but the retargeter"]
     result = {
-        "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration,
+        "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration, "record": bool(args.record),
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
         "retarget_p99_ms": rows["retarget (mink)"][1], "retarget_cpu_p50_ms": cpu["retarget (mink)"][0],
@@ -183,7 +201,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "command_cpu_p50_ms": cpu["safety + sync write + 50 Hz read"][0], "command_cpu_p99_ms": cpu["safety + sync write + 50 Hz read"][1],
         "frame_to_goal_cpu_p50_ms": cpu["frame arrival → goal written"][0],
         "frame_to_goal_cpu_p99_ms": cpu["frame arrival → goal written"][1],
-        "telemetry_reads": bus["reads_ok"], "gc_collections": {str(g): n for g, (n, _) in gc_counts.items()},
+        "telemetry_reads": bus["reads_ok"], "telemetry_reads_dropped": bus["reads_dropped"], "gc_collections": {str(g): n for g, (n, _) in gc_counts.items()},
         "gc_longest_ms": max(mx for _, mx in gc_counts.values()),
         "watchdog": bus["watchdog"], "goal_writes": bus["goal_writes"],
         "load_average": loadavg[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,

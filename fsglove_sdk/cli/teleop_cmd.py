@@ -80,7 +80,7 @@ STATUS_EVERY_S = 2.0
 
 
 class StatusSink:
-    """Prints the status line every ``STATUS_EVERY_S`` (a pipeline sink: never delays the robot)."""
+    """Prints the status line every ``STATUS_EVERY_S``, latency over those seconds (a pipeline sink: never delays the robot)."""
 
     name = "status"
 
@@ -97,6 +97,7 @@ class StatusSink:
         if (now := time.monotonic()) >= self._next:
             self._next = now + STATUS_EVERY_S
             print(status_line(self.frames, np.asarray(self.latency_ns), self.output), file=self.stream, flush=True)
+            self.latency_ns.clear()  # each line reports its own 2 s (and the percentile stays a short call)
 
     def close(self) -> None:
         pass
@@ -108,7 +109,8 @@ def status_line(frames: int, latency_ns: np.ndarray, output: Any) -> str:
     s = output.stats()
     return (f"{frames} frames, frame→bus p50 {p50:.2f} ms p99 {p99:.2f} ms; watchdog {s.get('watchdog')}, "
             f"torque {s.get('torque')}; status packets corrupt {s.get('status_corrupt', 0)} missing "
-            f"{s.get('status_missing', 0)}; clamped joints {s.get('clamped_joints', 0)}")  # fmt: skip
+            f"{s.get('status_missing', 0)}, telemetry reads dropped {s.get('reads_dropped', 0)}; "
+            f"clamped joints {s.get('clamped_joints', 0)}")  # fmt: skip
 
 
 def teleop_pipeline(tracker: Any, retargeter: Any, output: Any, sinks: Sequence[Any] = (), max_frames: int = 0,

@@ -8,8 +8,9 @@ position gains; read the pose, write it (clipped into the limits) as the first g
 layer (clamp, slew; the first commands ramp slowly from the measured pose), one Sync Write of
 Goal Position; every ``1/telemetry_hz`` s the Sync Read instruction of current, velocity and
 position goes out behind the goal, and the output's background thread collects the replies
-once their wire time (plus the USB latency timer) has passed, so the goal path does not wait
-for status packets (a frame that comes first collects them before its goal). The same thread
+once they have all arrived, so the goal path does not wait for status packets (a frame that
+comes first parses them if they are all in, else its goal write drops that read, counted in
+``reads_dropped``). The same thread
 is the watchdog: it holds the last goal when commands stop for ``hold_after_s`` and switches
 torque off after ``torque_off_after_s``. ``close`` (also on exceptions, Ctrl-C and SIGTERM through the
 caller's ``with`` block, and at interpreter exit) switches torque off. ``dry_run`` does all of
@@ -199,7 +200,9 @@ class LeapHardwareOutput(RobotOutput):
             raise RuntimeError("LeapHardwareOutput.command needs start() first and no close()")
         with self._lock:
             try:
-                if self.bus.read_pending:  # replies the background thread has not taken yet (normally it has)
+                # Replies the background thread has not taken yet (normally it has): parsed if they
+                # are all in, else dropped by the goal's write (counted): the goal never waits for them.
+                if self.bus.read_pending and self.bus.replies_arrived():
                     self._collect()
                 goal = self.safety.command(motor_rad, self.clock())
                 if goal is None:

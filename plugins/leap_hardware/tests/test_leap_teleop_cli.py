@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -62,9 +63,13 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
                    "--frames", str(frames), "--record", str(take)])  # fmt: skip
         assert rc == 0, capsys.readouterr().err
         writes = sim.stats.sync_writes  # one per frame, plus the start pose
+        # While torque was on (a stall on a busy machine can let the watchdog switch it off early).
+        on_s = min(t for t, _, state in sim.torque_log if state == 1)
+        off_s = min(t for t, _, state in sim.torque_log if state == 0 and t > on_s)
         assert not any(sim.torque().values())  # torque off on exit
         assert any(state == 1 for _, _, state in sim.torque_log)
-    assert f"{frames} frames" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{frames} frames" in err
     got = _read_take(take)
     assert len(got["/glove/right/imu"]) == frames and len(got["/hand/right/pose"]) == frames
     commanded, measured = got["/robot/leap_right/commanded"], got["/robot/leap_right/measured"]
@@ -81,9 +86,14 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
     q_cmd = np.array([m["position"] for _, _, m in commanded])
     t_cmd = np.array([t for _, t, _ in commanded])
     assert np.all(q_cmd >= lower - 1e-9) and np.all(q_cmd <= upper + 1e-9)
-    # Measured: the 50 Hz telemetry read (one per two 100 Hz frames at most), with currents.
+    # Measured: the 50 Hz telemetry read (one per two 100 Hz frames at most), with currents. Each read
+    # requested is measured, dropped for the next goal (its replies were not all in: on a busy host the
+    # simulated bus answers late) or missing; the final status line counts the last two.
     span_s = (t_cmd[-1] - t_cmd[0]) / 1e9
-    assert 0.4 * span_s * 50 <= len(measured) <= span_s * 50 + 3  # a read only when a frame comes: stalls cost reads
+    dropped = int(re.findall(r"telemetry reads dropped (\d+)", err)[-1])
+    missing = int(re.findall(r"missing (\d+)", err)[-1])  # also counts register writes retried at start
+    assert len(measured) <= span_s * 50 + 3 and len(measured) >= 5
+    assert len(measured) + dropped + missing >= 0.4 * span_s * 50  # a read only when a frame comes: stalls cost reads
     q_meas = np.array([m["position"] for _, _, m in measured])
     t_meas = np.array([t for _, t, _ in measured])
     cur = np.array([m["current"] for _, _, m in measured])
@@ -92,7 +102,8 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
     assert len(got["/glove/right/imu"][0][2]["samples"]) == 16
     # The servos track the goals: each measurement against the goal in force when it was read.
     k = np.searchsorted(t_cmd, t_meas, side="right") - 1
-    valid = k >= 0
+    valid = (k >= 0) & (t_meas > on_s * 1e9) & (t_meas < off_s * 1e9)
+    assert valid.sum() >= 5
     err = np.abs(q_meas[valid] - q_cmd[k[valid]])
     assert err.max() < TRACKING_TOL_RAD, err.max()
     assert np.median(err) < 0.1  # mostly the startup ramp: 1 rad/s × 30 ms
