@@ -170,7 +170,7 @@ class RobotTelemetry:
     """What a robot output last measured on its hardware.
 
     Attributes:
-        time_ns: Host time the measurement arrived, ns (``time.monotonic_ns`` clock, as frames' ``host_time_ns``).
+        time_ns: Host time of the measurement (e.g. when the read went out), ns (``time.monotonic_ns`` clock, as frames' ``host_time_ns``).
         joint_names: Order of the arrays.
         positions: ``(J,)`` measured joint positions in the retargeter's (model) frame, rad.
         currents: ``(J,)`` motor currents, A (NaN where the hardware does not report one).

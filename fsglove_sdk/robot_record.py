@@ -9,7 +9,8 @@ topic                           content
 ``/robot/<robot>/commanded``    each goal written to the hardware, after clamp and slew; log time =
                                 when the goal packet was written
 ``/robot/<robot>/measured``     each present position / velocity / current read back (at the output's
-                                lower telemetry rate); log time = when the status packets arrived
+                                lower telemetry rate); log time = when the read went out (the servos
+                                sample then)
 ==============================  =====================================================================
 
 Positions are in the retargeter's (model) frame, rad (a LEAP motor angle is that + π);

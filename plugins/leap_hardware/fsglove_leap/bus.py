@@ -94,6 +94,8 @@ class DynamixelBus:
         self.read_pending = False
         """A Sync Read was requested and its replies are not collected yet."""
         self._requested_at = 0.0
+        self.requested_ns = 0
+        """``time.monotonic_ns()`` as the latest Sync Read instruction had gone out (the servos sample then)."""
 
     def _lost(self, exc: BaseException) -> LeapBusError:
         return LeapBusError(f"{self.port_name}: serial port lost ({exc}); is the adapter unplugged?")
@@ -225,6 +227,7 @@ class DynamixelBus:
             return False
         self.read_pending = True
         self._requested_at = time.monotonic()
+        self.requested_ns = time.monotonic_ns()
         return True
 
     def collect_present(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

@@ -227,7 +227,8 @@ class LeapHardwareOutput(RobotOutput):
             return None
         pos, vel, cur = present
         motor = ct.ticks_to_rad(pos)
-        self._telemetry = RobotTelemetry(time.monotonic_ns(), self.joint_names, motor - leap_facts.HARDWARE_OFFSET_RAD,
+        # Stamped when the instruction went out: the servos sample then, however late the host collects.
+        self._telemetry = RobotTelemetry(self.bus.requested_ns, self.joint_names, motor - leap_facts.HARDWARE_OFFSET_RAD,
                                          cur * ct.CURRENT_UNIT_A, vel * ct.VELOCITY_UNIT_RAD_S)  # fmt: skip
         return motor
 

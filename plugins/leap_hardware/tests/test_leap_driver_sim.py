@@ -78,8 +78,9 @@ def test_startup_ramp_starts_at_the_measured_pose_then_tracks(sim):
             clock.t = 0.01 * k
             out.command(moved)
         assert wait_for(lambda: all(abs(q - (math.pi + min(0.3, UPPER[i] - math.pi))) < 5e-3 for i, q in sim.positions().items()))
-        clock.t += 0.05  # the next frame is due a telemetry read
+        clock.t += 0.05  # the next frame is due a telemetry read, which the output's thread collects
         out.command(moved)
+        assert wait_for(lambda: out.telemetry().time_ns >= out.last_command().time_ns)
         assert abs(out.telemetry().positions[5] - 0.3) < 5e-3 and abs(out.telemetry().currents[5]) < 0.05
 
 

@@ -107,10 +107,12 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
     err = np.abs(q_meas[valid] - q_cmd[k[valid]])
     assert err.max() < TRACKING_TOL_RAD, err.max()
     assert np.median(err) < 0.1  # mostly the startup ramp: 1 rad/s × 30 ms
-    moving = np.ptp(q_cmd, axis=0) > 0.2
-    assert moving.any()
+    # Joints that move well past the lag (≥ 0.5 rad) follow their goals' shape; the small movers
+    # (thumb 13, 15: 0.2-0.35 rad) are inside the error bounds above.
+    moving = np.ptp(q_cmd, axis=0) >= 0.5
+    assert moving.sum() >= 8
     for j in np.flatnonzero(moving):
-        assert np.corrcoef(q_meas[valid, j], q_cmd[k[valid], j])[0, 1] > 0.9
+        assert np.corrcoef(q_meas[valid, j], q_cmd[k[valid], j])[0, 1] > 0.95
 
 
 def test_teleop_missing_servo_is_one_line(profile_path, capsys):
