@@ -207,16 +207,16 @@ def run(args: argparse.Namespace) -> int:
                     first = next(frames, None)
                     if first is None:
                         raise CommandFailed(f"--source {args.source}: ended before its first frame")
-                    try:
-                        output.start()
-                    except (RuntimeError, OSError) as exc:
-                        raise CommandFailed(str(exc)) from None
-                    mode = " (dry run: torque stays off)" if args.dry_run else ""
-                    print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
                     pipeline = teleop_pipeline(tracker, retargeter, output, sinks, args.frames, args.max_age or None)
-                    freeze_startup_heap()
-                    record = None  # the pipeline closes its sinks from here on
+                    freeze_startup_heap()  # before the watchdog is armed: the collection takes a while
                     try:
+                        try:
+                            output.start()
+                        except (RuntimeError, OSError) as exc:
+                            raise CommandFailed(str(exc)) from None
+                        mode = " (dry run: torque stays off)" if args.dry_run else ""
+                        print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
+                        record = None  # the pipeline closes its sinks from here on
                         report = pipeline.run(itertools.chain([first], frames))
                     finally:
                         gc.unfreeze()

@@ -72,7 +72,7 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
     assert f"{frames} frames" in err
     got = _read_take(take)
     assert len(got["/glove/right/imu"]) == frames and len(got["/hand/right/pose"]) == frames
-    commanded, measured = got["/robot/leap_right/commanded"], got["/robot/leap_right/measured"]
+    commanded, measured = got.get("/robot/leap_right/commanded", []), got.get("/robot/leap_right/measured", [])
     # Commanded: every goal the frames wrote (the start pose is not a frame's), in write order.
     assert len(commanded) == writes - 1 and frames - 5 <= len(commanded) <= frames
     lower, upper = leap_facts.model_limits("leap_right")
