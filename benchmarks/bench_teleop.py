@@ -132,6 +132,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 return item
 
         with output:
+            freeze_startup_heap()  # as fsglove teleop does, before the watchdog is armed
             output.start()
             sinks = []
             if args.record:
@@ -146,7 +147,6 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             pipeline = teleop_pipeline(tracker, retargeter, command, sinks, arrival_ns=lambda f: arrivals[id(f)])
             pipeline.stages.insert(0, _Begin())
             pipeline.stages.append(_AfterCommand())
-            freeze_startup_heap()  # as fsglove teleop does
             gc_pauses = _GcPauses()
             gc.callbacks.append(gc_pauses)
             try:
