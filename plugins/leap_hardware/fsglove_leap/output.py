@@ -10,10 +10,10 @@ Goal Position; every ``1/telemetry_hz`` s the Sync Read instruction of current, 
 position goes out behind the goal, and the output's background thread collects the replies
 once they have all arrived, so the goal path does not wait for status packets (a frame that
 comes first parses them if they are all in, else its goal write drops that read, counted in
-``reads_dropped``). The same thread
-is the watchdog: it holds the last goal when commands stop for ``hold_after_s`` and switches
-torque off after ``torque_off_after_s``. ``close`` (also on exceptions, Ctrl-C and SIGTERM through the
-caller's ``with`` block, and at interpreter exit) switches torque off. ``dry_run`` does all of
+``reads_dropped``). The same thread is the watchdog: it holds the last goal when commands stop
+for ``hold_after_s`` and switches torque off after ``torque_off_after_s``. ``close`` (also on
+exceptions, Ctrl-C and SIGTERM through the caller's ``with`` block, and at interpreter exit)
+switches torque off. ``dry_run`` does all of
 it except switching torque on.
 """
 
@@ -210,8 +210,7 @@ class LeapHardwareOutput(RobotOutput):
                 self.bus.sync_write_goals(ct.rad_to_ticks(goal))
                 self.last_goal_write_ns = time.perf_counter_ns()
                 self._last_command = RobotCommand(time.monotonic_ns(), self.joint_names, goal - leap_facts.HARDWARE_OFFSET_RAD)
-                # The telemetry read goes out behind the goal; the background thread collects its
-                # replies once they are due, so the goal path never waits for status packets.
+                # The telemetry read goes out behind the goal; the background thread collects it.
                 if self.clock() >= self._next_read and self.bus.request_present():
                     self._next_read = self.clock() + self.telemetry_period_s
                     self._wake.set()
