@@ -162,14 +162,17 @@ class RobotStage:
 
     def __init__(self, output: Any) -> None:
         self.output = output
+        # A ``RobotOutput`` has both; a plain object with ``command`` only is driven all the same.
         self._last_command = getattr(output, "last_command", None)
+        self._telemetry = getattr(output, "telemetry", None)
 
     def step(self, item: LiveFrame) -> LiveFrame:
         robot = item.robot
         self.output.command(robot.named() if hasattr(robot, "named") else robot, item.glove.frame_time_ns)
         if self._last_command is not None:
             item.robot_command = self._last_command()
-        item.robot_telemetry = self.output.telemetry()
+        if self._telemetry is not None:
+            item.robot_telemetry = self._telemetry()
         return item
 
 
