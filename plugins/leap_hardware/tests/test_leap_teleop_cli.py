@@ -144,10 +144,11 @@ def test_teleop_dry_run_never_enables_torque(profile_path, capsys):
     assert "dry run" in capsys.readouterr().err
 
 
-def test_sigterm_switches_torque_off(profile_path):
+def test_sigterm_switches_torque_off_and_finishes_the_recording(profile_path, tmp_path):
+    take = tmp_path / "take.mcap"
     with SimulatedLeapBus() as sim:
         proc = subprocess.Popen([sys.executable, "-m", "fsglove_sdk.cli.main", "teleop", "--source", "sim", "--profile",
-                                 profile_path, "--port", sim.port], stderr=subprocess.PIPE, text=True,
+                                 profile_path, "--port", sim.port, "--record", str(take)], stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
         try:
             # Goals flowing with torque switched on (a stall on a loaded machine may already have let the watchdog turn it off).
@@ -159,6 +160,8 @@ def test_sigterm_switches_torque_off(profile_path):
                 proc.kill()
         assert not any(sim.torque().values())
         assert "stopping: torque off" in proc.stderr.read()
+    got = _read_take(take)  # a seeking reader: the file has its summary
+    assert len(got["/robot/leap_right/commanded"]) > 10 and len(got["/glove/right/imu"]) > 10
 
 
 def test_unknown_robot_and_sim_leap_port(capsys):
