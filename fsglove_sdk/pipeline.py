@@ -219,17 +219,49 @@ class ProcessSink:
         self._proc.start()
         child.close()
         self.errors: dict[str, str] = {}
+        self._ready = False
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Wait until the child has built its sinks (imports done, files open), at most ``timeout_s``.
+
+        False when it is not ready in time, or when building them failed (``errors`` says why).
+        A live command calls it before anything time-critical starts, so the child's start-up
+        work does not compete with it.
+        """
+        if self._ready or self.errors:
+            return self._ready
+        try:
+            if not self._conn.poll(timeout_s):
+                return False
+            message = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            self.errors = {self.name: f"sink process ended early: {exc}"}
+            return False
+        if message == _CHILD_READY:
+            self._ready = True
+        else:
+            self.errors = message
+        return self._ready
+
+    def _report(self, timeout_s: float) -> dict[str, str] | None:
+        """The child's closing report (skipping its ready notice), or ``None`` if none came in ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self._conn.poll(max(0.0, deadline - time.monotonic())):
+            message = self._conn.recv()
+            if message != _CHILD_READY:
+                return message
+        return None
 
     def write(self, item: LiveFrame) -> None:
         try:
             self._conn.send(item)
         except OSError as exc:  # the child ended: its own report says why
-            self.errors = self._child_report() or {self.name: f"sink process ended early: {exc}"}
+            self.errors = self.errors or self._child_report() or {self.name: f"sink process ended early: {exc}"}
             raise RuntimeError("; ".join(f"{k}: {v}" for k, v in self.errors.items())) from None
 
     def _child_report(self) -> dict[str, str]:
         try:
-            return self._conn.recv() if self._conn.poll(1.0) else {}
+            return self._report(1.0) or {}
         except (EOFError, OSError):
             return {}
 
@@ -238,8 +270,7 @@ class ProcessSink:
         try:
             if not self.errors:
                 self._conn.send(None)
-                if self._conn.poll(self.close_s):
-                    self.errors = self._conn.recv()
+                self.errors = self._report(self.close_s) or {}
         except (EOFError, OSError) as exc:
             self.errors = self._child_report() or {self.name: f"sink process ended early: {exc}"}
         finally:
@@ -252,6 +283,10 @@ class ProcessSink:
             raise RuntimeError("; ".join(f"{k}: {v}" for k, v in self.errors.items()))
 
 
+_CHILD_READY = "ready"
+"""What a sink process sends once its sinks are built (``ProcessSink.wait_ready``)."""
+
+
 def _sink_process(conn, factory: Callable[..., Sequence[Sink]], args: tuple) -> None:
     import signal
 
@@ -260,6 +295,7 @@ def _sink_process(conn, factory: Callable[..., Sequence[Sink]], args: tuple) -> 
     sinks: list[Sink] = []
     try:
         sinks = list(factory(*args))
+        conn.send(_CHILD_READY)
         while (item := conn.recv()) is not None:
             for sink in sinks:
                 name = sink_name(sink)

@@ -177,6 +177,20 @@ def test_a_sink_process_that_could_not_start_says_why(tmp_path):
     assert "process: FileNotFoundError" in report.sink_errors["files"] and "missing/ok.txt" in report.sink_errors["files"]
 
 
+def test_a_sink_process_says_when_it_is_ready_or_why_not(tmp_path):
+    from fsglove_sdk.pipeline import ProcessSink
+    from pipeline_sinks import no_sinks, seq_sinks
+
+    sink = ProcessSink(seq_sinks, (str(tmp_path),), name="files")
+    assert sink.wait_ready(60.0) and (tmp_path / "ok.txt").exists()  # built: its files are open
+    report = Pipeline([], [sink]).run(frames(3))
+    assert (tmp_path / "ok.txt").read_text().split() == ["0", "1", "2", "closed"] and not report.sink_errors
+    broken = ProcessSink(no_sinks, (str(tmp_path),), name="files")
+    assert not broken.wait_ready(60.0) and "FileNotFoundError" in broken.errors["process"]
+    report = Pipeline([], [broken]).run(frames(3))
+    assert "process: FileNotFoundError" in report.sink_errors["files"]
+
+
 class JointMapRetargeter:
     """A plugin-protocol retargeter: only ``retarget`` (joint name → position)."""
 

@@ -75,6 +75,9 @@ def robot_output_class(robot: str, name: str | None) -> Any:
                    "install fsglove-leap-hardware for LEAP hands")  # fmt: skip
 
 
+RECORD_READY_S = 60.0
+"""How long ``--record``'s process may take to start (imports on a busy machine), s."""
+
 STATUS_EVERY_S = 2.0
 """How often the status line is printed while teleoperating, s."""
 
@@ -199,6 +202,10 @@ def run(args: argparse.Namespace) -> int:
                 # The recording works in a process of its own (see fsglove_sdk.robot_record).
                 metadata = {"robot": args.robot, "port": args.port}
                 record = ProcessSink(teleop_record_sinks, (args.record, args.profile, args.robot, metadata), name="record")
+                # Its start-up (imports, the file) is done before the servos are touched, not during the ramp.
+                if not record.wait_ready(RECORD_READY_S):
+                    why = "; ".join(f"{k}: {v}" for k, v in record.errors.items()) or f"not ready after {RECORD_READY_S:g} s"
+                    raise CommandFailed(f"--record {args.record}: the recording process did not start ({why})")
             sinks = [status] + ([record] if record is not None else [])
             try:
                 with open_source(args.source) as source:
