@@ -132,18 +132,20 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 return item
 
         with output:
-            freeze_startup_heap()  # as fsglove teleop does, before the watchdog is armed
-            output.start()
             sinks = []
-            if args.record:
+            if args.record:  # as fsglove teleop does: the recording process ready before the servos start
                 from fsglove_sdk.pipeline import ProcessSink
                 from fsglove_sdk.robot_record import teleop_record_sinks
 
                 profile_path = args.record + ".profile.json"
                 with open(profile_path, "w") as f:
                     json.dump(rec.profile.to_dict(), f)
-                sinks = [StatusSink(output, open(os.devnull, "w")),
-                         ProcessSink(teleop_record_sinks, (args.record, profile_path, "leap_right", {"port": port}), name="record")]  # fmt: skip
+                record = ProcessSink(teleop_record_sinks, (args.record, profile_path, "leap_right", {"port": port}), name="record")
+                if not record.wait_ready(60.0):
+                    raise SystemExit(f"bench_teleop: the recording process did not start ({record.errors})")
+                sinks = [StatusSink(output, open(os.devnull, "w")), record]
+            freeze_startup_heap()  # as fsglove teleop does, before the watchdog is armed
+            output.start()
             pipeline = teleop_pipeline(tracker, retargeter, command, sinks, arrival_ns=lambda f: arrivals[id(f)])
             pipeline.stages.insert(0, _Begin())
             pipeline.stages.append(_AfterCommand())
