@@ -8,9 +8,10 @@ startup ramp, current limit and the watchdog that holds the pose when frames sto
 and switches torque off after 1 s. Ctrl-C, SIGTERM and any error leave through the output's
 ``close``, which switches torque off. It runs on the live pipeline (``fsglove_sdk.pipeline``):
 each glove frame is calibrated, retargeted and written to the bus in the main thread before
-the next is taken; the status line and ``--record`` are sinks in threads of their own.
-``--record`` writes the glove and hand frames and the robot's commanded and measured joints
-(``fsglove_sdk.robot_record``) into one MCAP file.
+the next is taken; the status line is a sink in a thread of its own, ``--record`` one in a
+process of its own (ready before the servos are configured) that writes the glove and hand
+frames and the robot's commanded and measured joints (``fsglove_sdk.robot_record``) into one
+MCAP file. The heap built at startup is frozen (``gc.freeze``) before the output starts.
 """
 
 from __future__ import annotations
