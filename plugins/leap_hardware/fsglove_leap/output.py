@@ -211,8 +211,10 @@ class LeapHardwareOutput(RobotOutput):
                 self.last_goal_write_ns = time.perf_counter_ns()
                 self._last_command = RobotCommand(time.monotonic_ns(), self.joint_names, goal - leap_facts.HARDWARE_OFFSET_RAD)
                 # The telemetry read goes out behind the goal; the background thread collects it.
-                if self.clock() >= self._next_read and self.bus.request_present():
-                    self._next_read = self.clock() + self.telemetry_period_s
+                now = self.clock()
+                if now >= self._next_read and self.bus.request_present():
+                    # On the rate's own grid: frames a little early or late still give telemetry_hz.
+                    self._next_read = max(self._next_read + self.telemetry_period_s, now)
                     self._wake.set()
             except LeapBusError as exc:
                 self._fail(exc)

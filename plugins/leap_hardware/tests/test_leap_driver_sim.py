@@ -77,7 +77,7 @@ def test_startup_ramp_starts_at_the_measured_pose_then_tracks(sim):
         for k in range(61, 120):
             clock.t = 0.01 * k
             out.command(moved)
-        assert wait_for(lambda: all(abs(q - (math.pi + min(0.3, UPPER[i] - math.pi))) < 5e-3 for i, q in sim.positions().items()))
+        assert wait_for(lambda: all(abs(q - (math.pi + min(0.3, UPPER[i] - math.pi))) < 2e-3 for i, q in sim.positions().items()))
         clock.t += 0.05  # the next frame is due a telemetry read, which the output's thread collects
         out.command(moved)
         assert wait_for(lambda: out.telemetry().time_ns >= out.last_command().time_ns)
@@ -151,7 +151,7 @@ def test_wrong_port_is_a_one_line_error():
 
 def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
     clock = FakeClock()
-    with LeapHardwareOutput("leap_right", sim.port, clock=clock, telemetry_hz=1000.0) as out:
+    with LeapHardwareOutput("leap_right", sim.port, clock=clock, telemetry_hz=1000.0, latency_timer_ms=1.0) as out:
         out.start()
         sim.set_faults(corrupt_every=37)
         for k in range(1, 60):
@@ -161,6 +161,9 @@ def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
         for k in range(60, 100):
             clock.t = 0.01 * k
             out.command(FLAT)
+            # Frame-paced, so the output's thread gives up on a read with a lost packet (counted
+            # missing) before the next goal would drop it.
+            time.sleep(0.01)
         stats = out.stats()
         assert stats["status_corrupt"] > 0 and stats["status_missing"] > 0 and stats["reads_ok"] > 0
         assert stats["goal_writes"] == 100 and stats["error"] == ""
