@@ -152,7 +152,9 @@ def test_sigterm_switches_torque_off_and_finishes_the_recording(profile_path, tm
                                 env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
         try:
             # Goals flowing with torque switched on (a stall on a loaded machine may already have let the watchdog turn it off).
-            flowing = lambda: sim.stats.sync_writes > 20 and any(state == 1 for _, _, state in sim.torque_log)  # noqa: E731
+            def flowing():
+                return sim.stats.sync_writes > 20 and any(state == 1 for _, _, state in sim.torque_log)
+
             assert wait_for(lambda: flowing() or proc.poll() is not None, timeout_s=180)
             assert proc.poll() is None, proc.stderr.read()
             proc.send_signal(signal.SIGTERM)
