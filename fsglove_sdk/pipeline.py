@@ -58,6 +58,9 @@ class LiveFrame:
             stage records them (``TrackerStage(record=True)``): what a recorder keeps.
         hand: The calibrated hand frame, when a hand stage ran.
         robot: The retargeting result, when a retarget stage ran.
+        robot_command: The goal the robot output wrote for this frame (``RobotCommand``), when a robot stage ran
+            and its output tells; it is the previous frame's when this frame wrote none (torque off).
+        robot_telemetry: The robot output's latest measurement (``RobotTelemetry``) after this frame's command.
         taken_ns: When the pipeline took the frame from the source, ``time.monotonic_ns``.
         hand_ns: When the hand stage finished (the calibrated frame existed), ``time.monotonic_ns``.
         done_ns: When the last stage finished, ``time.monotonic_ns``.
@@ -69,6 +72,8 @@ class LiveFrame:
     tracker_samples: list[RigidBodyPose] = field(default_factory=list)
     hand: Any = None
     robot: Any = None
+    robot_command: Any = None
+    robot_telemetry: Any = None
     taken_ns: int = 0
     hand_ns: int = 0
     done_ns: int = 0
@@ -170,17 +175,26 @@ class RobotStage:
     """Sends the retargeted joint positions to a robot output (``RobotOutput.command``).
 
     The command is in the stage path, not a sink: the robot gets each pose as soon as it is
-    retargeted, and the pipeline's latency ends when the goal was written.
+    retargeted, and the pipeline's latency ends when the goal was written. The goal written and
+    the latest measurement go on with the frame (``robot_command``, ``robot_telemetry``) for
+    the sinks that record them.
     """
 
     name = "robot"
 
     def __init__(self, output: Any) -> None:
         self.output = output
+        # A ``RobotOutput`` has both; a plain object with ``command`` only is driven all the same.
+        self._last_command = getattr(output, "last_command", None)
+        self._telemetry = getattr(output, "telemetry", None)
 
     def step(self, item: LiveFrame) -> LiveFrame:
         robot = item.robot
         self.output.command(robot.named() if hasattr(robot, "named") else robot, item.glove.frame_time_ns)
+        if self._last_command is not None:
+            item.robot_command = self._last_command()
+        if self._telemetry is not None:
+            item.robot_telemetry = self._telemetry()
         return item
 
 
@@ -230,17 +244,49 @@ class ProcessSink:
         self._proc.start()
         child.close()
         self.errors: dict[str, str] = {}
+        self._ready = False
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Wait until the child has built its sinks (imports done, files open), at most ``timeout_s``.
+
+        False when it is not ready in time, or when building them failed (``errors`` says why).
+        A live command calls it before anything time-critical starts, so the child's start-up
+        work does not compete with it.
+        """
+        if self._ready or self.errors:
+            return self._ready
+        try:
+            if not self._conn.poll(timeout_s):
+                return False
+            message = self._conn.recv()
+        except (EOFError, OSError) as exc:
+            self.errors = {self.name: f"sink process ended early: {exc}"}
+            return False
+        if message == _CHILD_READY:
+            self._ready = True
+        else:
+            self.errors = message
+        return self._ready
+
+    def _report(self, timeout_s: float) -> dict[str, str] | None:
+        """The child's closing report (skipping its ready notice), or ``None`` if none came in ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self._conn.poll(max(0.0, deadline - time.monotonic())):
+            message = self._conn.recv()
+            if message != _CHILD_READY:
+                return message
+        return None
 
     def write(self, item: LiveFrame) -> None:
         try:
             self._conn.send(item)
         except OSError as exc:  # the child ended: its own report says why
-            self.errors = self._child_report() or {self.name: f"sink process ended early: {exc}"}
+            self.errors = self.errors or self._child_report() or {self.name: f"sink process ended early: {exc}"}
             raise RuntimeError("; ".join(f"{k}: {v}" for k, v in self.errors.items())) from None
 
     def _child_report(self) -> dict[str, str]:
         try:
-            return self._conn.recv() if self._conn.poll(1.0) else {}
+            return self._report(1.0) or {}
         except (EOFError, OSError):
             return {}
 
@@ -249,8 +295,7 @@ class ProcessSink:
         try:
             if not self.errors:
                 self._conn.send(None)
-                if self._conn.poll(self.close_s):
-                    self.errors = self._conn.recv()
+                self.errors = self._report(self.close_s) or {}
         except (EOFError, OSError) as exc:
             self.errors = self._child_report() or {self.name: f"sink process ended early: {exc}"}
         finally:
@@ -263,6 +308,10 @@ class ProcessSink:
             raise RuntimeError("; ".join(f"{k}: {v}" for k, v in self.errors.items()))
 
 
+_CHILD_READY = "ready"
+"""What a sink process sends once its sinks are built (``ProcessSink.wait_ready``)."""
+
+
 def _sink_process(conn, factory: Callable[..., Sequence[Sink]], args: tuple) -> None:
     import signal
 
@@ -271,6 +320,7 @@ def _sink_process(conn, factory: Callable[..., Sequence[Sink]], args: tuple) -> 
     sinks: list[Sink] = []
     try:
         sinks = list(factory(*args))
+        conn.send(_CHILD_READY)
         while (item := conn.recv()) is not None:
             for sink in sinks:
                 name = sink_name(sink)

@@ -8,12 +8,16 @@ startup ramp, current limit and the watchdog that holds the pose when frames sto
 and switches torque off after 1 s. Ctrl-C, SIGTERM and any error leave through the output's
 ``close``, which switches torque off. It runs on the live pipeline (``fsglove_sdk.pipeline``):
 each glove frame is calibrated, retargeted and written to the bus in the main thread before
-the next is taken; the status line and ``--record`` are sinks in threads of their own.
+the next is taken; the status line is a sink in a thread of its own, ``--record`` one in a
+process of its own (ready before the servos are configured) that writes the glove and hand
+frames and the robot's commanded and measured joints (``fsglove_sdk.robot_record``) into one
+MCAP file. The heap built at startup is frozen (``gc.freeze``) before the output starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import itertools
 import signal
 import sys
@@ -25,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from fsglove_sdk.cli.stream_cmd import add_sender_arguments, open_senders
-from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, ExporterSink, HandStage, Pipeline, RetargetStage, RobotStage, arrival_time_ns
+from fsglove_sdk.pipeline import LIVE_MAX_AGE_S, HandStage, Pipeline, ProcessSink, RetargetStage, RobotStage, arrival_time_ns
+from fsglove_sdk.robot_record import teleop_record_sinks
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--port", required=True, help="serial port of the robot's bus (e.g. /dev/ttyUSB0, or fsglove sim-leap's pty)")
     p.add_argument("--output", help="robot-output plugin name (default: the one that drives --robot)")
     p.add_argument("--retargeter", default="mink", help="retargeter plugin name (default mink)")
-    p.add_argument("--record", help="also write the glove and hand frames to this .mcap file")
+    p.add_argument("--record", help="also write the glove and hand frames and the robot's commanded and measured joints to this .mcap file")
     add_sender_arguments(p, ("foxglove",))
     p.add_argument("--dry-run", action="store_true", help="run everything but switch torque on")
     p.add_argument("--current-limit", type=int, help="servo current limit, mA (LEAP default 350; full motors ~550)")
@@ -73,12 +78,15 @@ def robot_output_class(robot: str, name: str | None) -> Any:
                    "install fsglove-leap-hardware for LEAP hands")  # fmt: skip
 
 
+RECORD_READY_S = 60.0
+"""How long ``--record``'s process may take to start (imports on a busy machine), s."""
+
 STATUS_EVERY_S = 2.0
 """How often the status line is printed while teleoperating, s."""
 
 
 class StatusSink:
-    """Prints the status line every ``STATUS_EVERY_S`` (a pipeline sink: never delays the robot)."""
+    """Prints the status line every ``STATUS_EVERY_S``, latency over those seconds (a pipeline sink: never delays the robot)."""
 
     name = "status"
 
@@ -95,6 +103,7 @@ class StatusSink:
         if (now := time.monotonic()) >= self._next:
             self._next = now + STATUS_EVERY_S
             print(status_line(self.frames, np.asarray(self.latency_ns), self.output), file=self.stream, flush=True)
+            self.latency_ns.clear()  # each line reports its own 2 s (and the percentile stays a short call)
 
     def close(self) -> None:
         pass
@@ -106,7 +115,8 @@ def status_line(frames: int, latency_ns: np.ndarray, output: Any) -> str:
     s = output.stats()
     return (f"{frames} frames, frame→bus p50 {p50:.2f} ms p99 {p99:.2f} ms; watchdog {s.get('watchdog')}, "
             f"torque {s.get('torque')}; status packets corrupt {s.get('status_corrupt', 0)} missing "
-            f"{s.get('status_missing', 0)}; clamped joints {s.get('clamped_joints', 0)}")  # fmt: skip
+            f"{s.get('status_missing', 0)}, telemetry reads dropped {s.get('reads_dropped', 0)}; "
+            f"clamped joints {s.get('clamped_joints', 0)}")  # fmt: skip
 
 
 def teleop_pipeline(tracker: Any, retargeter: Any, output: Any, sinks: Sequence[Any] = (), max_frames: int = 0,
@@ -119,6 +129,17 @@ def teleop_pipeline(tracker: Any, retargeter: Any, output: Any, sinks: Sequence[
     """
     stages = [HandStage(tracker), RetargetStage(retargeter), RobotStage(output)]
     return Pipeline(stages, sinks, max_frames=max_frames or None, max_age_s=max_age_s, arrival_ns=arrival_ns or arrival_time_ns)
+
+
+def freeze_startup_heap() -> None:
+    """Put every object alive now (hand model, MuJoCo, the retargeter) out of the collector's reach.
+
+    A full collection of the teleop process's heap (~10^5 objects) costs about 60 ms of CPU, a
+    stall the watchdog would see; frozen, a collection in the live loop only looks at what the
+    loop itself allocated (µs).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def _options(args: argparse.Namespace, CliError: type) -> dict[str, Any]:
@@ -171,24 +192,31 @@ def run(args: argparse.Namespace) -> int:
     tracker = HandTracker(profile, model)
     console_err = sys.stderr
     previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
-    exporter = None
     status = StatusSink(output, console_err)
     report = None
+    record = None
     try:
         with output:
             if exporter_cls is not None:
                 try:
-                    exporter = exporter_cls(args.record, {"profiles": [profile], "metadata": {"robot": args.robot, "port": args.port}})
+                    open(args.record, "wb").close()  # a path that cannot be written fails here, in one line
                 except OSError as exc:
                     raise CliError(f"{args.record}: cannot write: {exc.strerror or exc}") from None
-            sinks = [status] + ([ExporterSink(exporter, raw=True)] if exporter is not None else [])
+                # The recording works in a process of its own (see fsglove_sdk.robot_record).
+                metadata = {"robot": args.robot, "port": args.port}
+                record = ProcessSink(teleop_record_sinks, (args.record, args.profile, args.robot, metadata), name="record")
+                # Its start-up (imports, the file) is done before the servos are touched, not during the ramp.
+                if not record.wait_ready(RECORD_READY_S):
+                    why = "; ".join(f"{k}: {v}" for k, v in record.errors.items()) or f"not ready after {RECORD_READY_S:g} s"
+                    raise CommandFailed(f"--record {args.record}: the recording process did not start ({why})")
+            sinks = [status] + ([record] if record is not None else [])
             try:
                 sinks += open_senders(args, model, profile.hand, robot=True, command="teleop")
             except BaseException:
-                if exporter is not None:
-                    exporter.close()
+                if record is not None:
+                    record.close()
                 raise
-            pipeline = None
+            handed_over = False
             try:
                 with open_source(args.source) as source:
                     frames = iter(source.frames())
@@ -196,14 +224,19 @@ def run(args: argparse.Namespace) -> int:
                     first = next(frames, None)
                     if first is None:
                         raise CommandFailed(f"--source {args.source}: ended before its first frame")
-                    try:
-                        output.start()
-                    except (RuntimeError, OSError) as exc:
-                        raise CommandFailed(str(exc)) from None
-                    mode = " (dry run: torque stays off)" if args.dry_run else ""
-                    print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
                     pipeline = teleop_pipeline(tracker, retargeter, output, sinks, args.frames, args.max_age or None)
-                    report = pipeline.run(itertools.chain([first], frames))
+                    freeze_startup_heap()  # before the watchdog is armed: the collection takes a while
+                    try:
+                        try:
+                            output.start()
+                        except (RuntimeError, OSError) as exc:
+                            raise CommandFailed(str(exc)) from None
+                        mode = " (dry run: torque stays off)" if args.dry_run else ""
+                        print(f"{args.robot} on {args.port}: started{mode}; Ctrl-C to stop", file=console_err, flush=True)
+                        handed_over = True  # the pipeline closes its sinks from here on
+                        report = pipeline.run(itertools.chain([first], frames))
+                    finally:
+                        gc.unfreeze()
             except (PluginError, ValueError, TimeoutError) as exc:
                 raise CommandFailed(f"--source {args.source}: {exc}") from None
             except RuntimeError as exc:
@@ -212,9 +245,12 @@ def run(args: argparse.Namespace) -> int:
                 # The robot output's bus failed (port lost, servo gone); close() still tries torque off.
                 raise CommandFailed(f"{exc} (torque off attempted)") from None
             finally:
-                if pipeline is None:  # it never ran, so it closed nothing: the file and the servers end here
+                if not handed_over:  # never handed to a pipeline: the file and the servers end here
                     for sink in sinks:
-                        sink.close()
+                        try:
+                            sink.close()
+                        except RuntimeError:
+                            pass
     except KeyboardInterrupt:
         print("stopping: torque off", file=console_err, flush=True)
     finally:

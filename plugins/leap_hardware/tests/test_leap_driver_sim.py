@@ -77,9 +77,10 @@ def test_startup_ramp_starts_at_the_measured_pose_then_tracks(sim):
         for k in range(61, 120):
             clock.t = 0.01 * k
             out.command(moved)
-        assert wait_for(lambda: all(abs(q - (math.pi + min(0.3, UPPER[i] - math.pi))) < 5e-3 for i, q in sim.positions().items()))
-        clock.t += 0.05  # the next frame is due a telemetry read
+        assert wait_for(lambda: all(abs(q - (math.pi + min(0.3, UPPER[i] - math.pi))) < 2e-3 for i, q in sim.positions().items()))
+        clock.t += 0.05  # the next frame is due a telemetry read, which the output's thread collects
         out.command(moved)
+        assert wait_for(lambda: out.telemetry().time_ns >= out.last_command().time_ns)
         assert abs(out.telemetry().positions[5] - 0.3) < 5e-3 and abs(out.telemetry().currents[5]) < 0.05
 
 
@@ -150,7 +151,7 @@ def test_wrong_port_is_a_one_line_error():
 
 def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
     clock = FakeClock()
-    with LeapHardwareOutput("leap_right", sim.port, clock=clock, telemetry_hz=1000.0) as out:
+    with LeapHardwareOutput("leap_right", sim.port, clock=clock, telemetry_hz=1000.0, latency_timer_ms=1.0) as out:
         out.start()
         sim.set_faults(corrupt_every=37)
         for k in range(1, 60):
@@ -160,6 +161,9 @@ def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
         for k in range(60, 100):
             clock.t = 0.01 * k
             out.command(FLAT)
+            # Frame-paced, so the output's thread gives up on a read with a lost packet (counted
+            # missing) before the next goal would drop it.
+            time.sleep(0.01)
         stats = out.stats()
         assert stats["status_corrupt"] > 0 and stats["status_missing"] > 0 and stats["reads_ok"] > 0
         assert stats["goal_writes"] == 100 and stats["error"] == ""
@@ -187,3 +191,38 @@ def test_dry_run_never_enables_torque(sim):
             out.command(FLAT)
         assert out.stats()["torque"] == "dry-run" and out.bus.counters.goal_writes == 11
     assert all(state == 0 for _, _, state in sim.torque_log)
+
+
+def test_telemetry_read_is_split_from_the_goal_write(sim):
+    from fsglove_leap.bus import DynamixelBus
+
+    bus = DynamixelBus(sim.port, range(16))
+    bus.open()
+    try:
+        assert bus.request_present() and bus.read_pending  # the instruction went out; nothing was read
+        assert wait_for(bus.replies_arrived)  # all 16 status packets wait in the host's buffer
+        pos, _, cur = bus.collect_present()
+        assert not bus.read_pending and bus.counters.reads_ok == 1
+        assert np.allclose(ct.ticks_to_rad(pos), math.pi + 0.4, atol=2e-3) and np.all(cur == 0)
+        # A packet sent while a read is pending drops it (counted): the port is not left busy.
+        assert bus.request_present()
+        bus.sync_write_goals(np.full(16, 2048))
+        assert bus.counters.reads_dropped == 1 and not bus.read_pending
+        assert wait_for(lambda: sim.stats.sync_writes >= 1)
+        assert bus.sync_read_present() is not None and bus.counters.reads_ok == 2
+    finally:
+        bus.close()
+
+
+def test_the_background_thread_collects_telemetry_and_torque_off_beats_a_pending_read(sim):
+    with LeapHardwareOutput("leap_right", sim.port, telemetry_hz=1000.0) as out:
+        out.start()
+        before = out.bus.counters.reads_ok
+        for _ in range(20):
+            out.command(FLAT)  # every command requests a read (1 kHz), the next collects it if the thread has not
+            time.sleep(0.01)
+        assert wait_for(lambda: out.bus.counters.reads_ok >= before + 15)
+        assert out.telemetry().time_ns > out.last_command().time_ns - 20_000_000
+        assert out.bus.request_present()  # a read nobody will collect (the thread was not woken)
+    # close right behind the request: the torque-off broadcast and the confirmed writes still go out.
+    assert not any(sim.torque().values()) and out.bus.counters.reads_dropped >= 1
