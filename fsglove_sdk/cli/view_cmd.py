@@ -24,18 +24,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def robot_factory(robot: str):
-    """Hand model → ``RobotView`` for ``--robot`` (None for ``none``); the retargeter comes from the plugin registry."""
+def retargeter_factory(robot: str):
+    """Hand model → mink retargeter onto ``--robot`` (None for ``none``), from the plugin registry."""
     if robot == "none":
         return None
 
     def make(model):
         from fsglove_sdk.plugin_api import GROUP_RETARGETERS
         from fsglove_sdk.registry import load
-        from fsglove_sdk.viewer.robot_view import RobotView
 
         name = f"leap_{model.hand.value}" if robot == "auto" else robot
-        return RobotView(load(GROUP_RETARGETERS, "mink")(name, model=model), model)
+        return load(GROUP_RETARGETERS, "mink")(name, model=model)
+
+    return make
+
+
+def robot_factory(robot: str):
+    """Hand model → ``RobotView`` for ``--robot`` (None for ``none``)."""
+    make_retargeter = retargeter_factory(robot)
+    if make_retargeter is None:
+        return None
+
+    def make(model):
+        from fsglove_sdk.viewer.robot_view import RobotView
+
+        return RobotView(make_retargeter(model), model)
 
     return make
 
@@ -66,12 +79,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         # The senders get the glove frames (IMU health) while calibrating and the hand once a profile exists.
         model = state.model(profile.hand) if profile is not None else None
-        sinks = open_senders(args, model, profile.hand if profile is not None else None, robot=False,
+        sinks = open_senders(args, model, profile.hand if profile is not None else None, robot=args.robot != "none",
                              options={"foxglove": {"mano_dir": args.mano_dir}}, command="view")  # fmt: skip
     except BaseException:
         source.close()
         raise
-    app = ViewerApp(source, state, robot_factory(args.robot), args.host, args.port, args.fps, args.output, sinks)
+    app = ViewerApp(source, state, robot_factory(args.robot), args.host, args.port, args.fps, args.output, sinks,
+                    retargeter_factory(args.robot) if sinks else None)  # fmt: skip
     try:
         try:
             app.start()

@@ -20,7 +20,7 @@ import numpy as np
 from fsglove_sdk.datamodel import GloveFrame
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand.fast import FastHand
-from fsglove_sdk.pipeline import LiveFrame, Pipeline, PipelineReport, Sink
+from fsglove_sdk.pipeline import LiveFrame, Pipeline, PipelineReport, RetargetStage, Sink
 from fsglove_sdk.stream_stats import StreamStats
 from fsglove_sdk.viewer.hand_geometry import bone_segments, imu_axes, joint_frames
 from fsglove_sdk.viewer.health import health_markdown, health_rows
@@ -60,14 +60,18 @@ class _SenderHandStage:
 
     The senders (``--foxglove``) get each glove frame at the glove's rate: with its hand
     frame when a profile exists, the glove frame alone (IMU health) while calibrating.
-    A profile accepted later takes over from the next frame.
+    A profile accepted later takes over from the next frame. With ``make_retargeter``
+    (hand model → retargeter) every calibrated frame is also retargeted for them, by a
+    retargeter of its own: the drawn robot's is the render loop's.
     """
 
     name = "sender-hand"
 
-    def __init__(self, state: ViewerState) -> None:
+    def __init__(self, state: ViewerState, make_retargeter: Callable | None = None) -> None:
         self.state = state
+        self.make_retargeter = make_retargeter
         self._tracker = None
+        self._retarget = None
         self._profile = None
 
     def step(self, item: LiveFrame) -> LiveFrame:
@@ -76,10 +80,15 @@ class _SenderHandStage:
             if self._profile is not profile:
                 from fsglove_sdk.hand_stream import HandTracker
 
-                self._tracker = HandTracker(profile, self.state.model(profile.hand))
+                model = self.state.model(profile.hand)
+                self._tracker = HandTracker(profile, model)
+                if self.make_retargeter is not None:
+                    self._retarget = RetargetStage(self.make_retargeter(model))
                 self._profile = profile
             item.hand = self._tracker.process(item.glove)
             item.hand_ns = time.monotonic_ns()
+            if self._retarget is not None:
+                item = self._retarget.step(item)
         return item
 
 
@@ -95,11 +104,12 @@ class ViewerApp:
         default_profile_path: Pre-filled path of the accept button.
         sinks: Live senders (pipeline sinks, e.g. the Foxglove server) fed every glove frame,
             calibrated once a profile exists; the app's reader closes them when it ends.
+        make_sender_retargeter: Hand model → retargeter whose joints the senders also get (None: none).
     """
 
     def __init__(self, source, state: ViewerState, make_robot: Callable | None = None, host: str = "127.0.0.1",
                  port: int = 8080, fps: float = 30.0, default_profile_path: str = "profile.json",
-                 sinks: Sequence[Sink] = ()) -> None:  # fmt: skip
+                 sinks: Sequence[Sink] = (), make_sender_retargeter: Callable | None = None) -> None:  # fmt: skip
         self.source = source
         self.state = state
         self.make_robot = make_robot
@@ -108,6 +118,7 @@ class ViewerApp:
         self.fps = fps
         self.default_profile_path = default_profile_path
         self.sinks = list(sinks)
+        self.make_sender_retargeter = make_sender_retargeter
         self.sender_report: PipelineReport | None = None
         self.stats = StreamStats()
         self.rejected_frames = 0
@@ -174,7 +185,7 @@ class ViewerApp:
 
     def _read(self) -> None:
         # Every frame reaches the state: the calibration session judges holds on consecutive frames.
-        stages: list = [_StateStage(self)] + ([_SenderHandStage(self.state)] if self.sinks else [])
+        stages: list = [_StateStage(self)] + ([_SenderHandStage(self.state, self.make_sender_retargeter)] if self.sinks else [])
         pipeline = Pipeline(stages, self.sinks, stop=lambda item: self._stop.is_set())
         try:
             report = self.sender_report = pipeline.run(self.source.frames())

@@ -151,13 +151,24 @@ def test_fsglove_view_serves_foxglove(tmp_path, sim_right):
     port = free_port()
     profile = save_profile(sim_right.profile, tmp_path / "right.json")
     cmd = [sys.executable, "-m", "fsglove_sdk.cli.main", "view", "--source", "sim:right,seed=2,duration=60",
-           "--profile", str(profile), "--robot", "none", "--port", "0", "--foxglove", f"127.0.0.1:{port}",
+           "--profile", str(profile), "--robot", "auto", "--port", "0", "--foxglove", f"127.0.0.1:{port}",
            "--duration", "40"]  # fmt: skip
-    got, err, rc = _read_command(cmd, port, ["/hand/right/tf", "/glove/right/health"], 50)
+    got, err, rc = _read_command(cmd, port, ["/hand/right/tf", "/glove/right/health", "/robot/right/joints"], 50)
     times = [t for t, _ in got["/hand/right/tf"]]
     assert all(b > a for a, b in zip(times, times[1:])), "frame times must increase"
     assert all(len(m["transforms"]) == 21 for _, m in got["/hand/right/tf"])
     assert all(len(m["imus"]) == 16 for _, m in got["/glove/right/health"])
+    # The viewer's robot (--robot auto: the LEAP of the hand's side), retargeted for the senders on
+    # every calibrated frame: its joints carry those frames' times.
+    from fsglove_sdk.plugin_api import GROUP_RETARGETERS
+    from fsglove_sdk.registry import load
+
+    robot = load(GROUP_RETARGETERS, "mink")("leap_right", model=load_hand_model("right")).hand
+    joint_times = [t for t, _ in got["/robot/right/joints"]]
+    assert len(set(joint_times) & set(times)) >= 10 and all(b > a for a, b in zip(joint_times, joint_times[1:]))
+    for _, msg in got["/robot/right/joints"]:
+        assert msg["name"] == list(robot.joint_names)
+        assert np.all(np.asarray(msg["position"]) >= robot.lower - 1e-9) and np.all(np.asarray(msg["position"]) <= robot.upper + 1e-9)
     assert rc in (0, -15), err
 
 
