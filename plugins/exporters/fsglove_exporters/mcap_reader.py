@@ -155,11 +155,7 @@ class Recording:
         from mcap.stream_reader import breakup_chunk
 
         with open(self.path, "rb") as f:
-            pos = len(MAGIC)
-            while pos + _RECORD_HEADER.size <= self.complete_bytes:
-                f.seek(pos)
-                header = f.read(_RECORD_HEADER.size)
-                opcode, length = _RECORD_HEADER.unpack(header)
+            for pos, opcode, length, header in self._framed_records(f):
                 raw = header + f.read(length)
                 try:
                     record = _parse_record(raw)
@@ -168,15 +164,26 @@ class Recording:
                     self._damaged(pos, f"{type(exc).__name__}: {exc}")
                     if opcode != _OP_CHUNK:
                         break  # the framing itself may be wrong: nothing after it can be trusted
-                    pos += len(raw)
                     continue
-                pos += len(raw)
                 if inner is not None:
                     yield from inner
                 elif record is not None:
                     yield record
-                if opcode in (_OP_DATA_END, _OP_FOOTER):
-                    break
+
+    def _framed_records(self, f: Any) -> Iterator[tuple[int, int, int, bytes]]:
+        """``(offset, opcode, body length, header)`` of each data-section record, in file order, to the data end.
+
+        ``f`` is left at the record's body; the next record is found from the framing alone.
+        """
+        pos = len(MAGIC)
+        while pos + _RECORD_HEADER.size <= self.complete_bytes:
+            f.seek(pos)
+            header = f.read(_RECORD_HEADER.size)
+            opcode, length = _RECORD_HEADER.unpack(header)
+            yield pos, opcode, length, header
+            if opcode in (_OP_DATA_END, _OP_FOOTER):
+                return
+            pos += _RECORD_HEADER.size + length
 
     def messages(self, topics: set[str] | None = None) -> Iterator[RecordedMessage]:
         """Messages in file order, decoded; ``topics`` limits them."""
@@ -225,11 +232,7 @@ class Recording:
         every message (the message walks open the chunks, check their CRCs and list damage).
         """
         with open(self.path, "rb") as f:
-            pos = len(MAGIC)
-            while pos + _RECORD_HEADER.size <= self.complete_bytes:
-                f.seek(pos)
-                header = f.read(_RECORD_HEADER.size)
-                opcode, length = _RECORD_HEADER.unpack(header)
+            for pos, opcode, length, header in self._framed_records(f):
                 if opcode == _OP_METADATA:
                     raw = header + f.read(length)
                     try:
@@ -239,9 +242,6 @@ class Recording:
                         break  # the framing itself may be wrong: nothing after it can be trusted
                     if record is not None:
                         yield record
-                pos += _RECORD_HEADER.size + length
-                if opcode in (_OP_DATA_END, _OP_FOOTER):
-                    break
 
     def profiles(self) -> dict[HandSide, CalibrationProfile]:
         """Calibration profiles stored in the file, by hand."""

@@ -9,7 +9,10 @@ import json
 import struct
 import time
 
+import numpy as np
 from websockets.sync.client import connect
+
+from fsglove_sdk.rotations import quat_to_matrix
 
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 MESSAGE_DATA = 0x01
@@ -94,3 +97,15 @@ def connect_when_served(proc, url, timeout_s=30.0):
             return FoxgloveClient(url, timeout_s=2)
         except OSError:
             time.sleep(0.2)
+
+
+def world_point(transforms, frame):
+    """World position of ``frame``'s origin through a received FrameTransforms parent chain, m."""
+    by_child = {t["child_frame_id"]: t for t in transforms}
+    p = np.zeros(3)
+    while frame != "world":
+        t = by_child[frame]
+        tr, q = t["translation"], t["rotation"]
+        p = quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]])) @ p + np.array([tr["x"], tr["y"], tr["z"]])
+        frame = t["parent_frame_id"]
+    return p

@@ -9,28 +9,15 @@ import time
 
 import numpy as np
 import pytest
-from foxglove_client import FoxgloveClient, connect_when_served, free_port
+from foxglove_client import FoxgloveClient, connect_when_served, free_port, world_point
 
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.datamodel import NUM_IMUS, ImuHealth
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.model_data import FINGERS, KP_TIPS
 from fsglove_sdk.hand_stream import HandTracker
-from fsglove_sdk.rotations import quat_to_matrix
 
 from fsglove_exporters.foxglove_live import FoxgloveLiveSink
-
-
-def _world_point(transforms, frame):
-    """World position of ``frame`` through the received parent chain, m."""
-    by_child = {t["child_frame_id"]: t for t in transforms}
-    p = np.zeros(3)
-    while frame != "world":
-        t = by_child[frame]
-        tr, q = t["translation"], t["rotation"]
-        p = quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]])) @ p + np.array([tr["x"], tr["y"], tr["z"]])
-        frame = t["parent_frame_id"]
-    return p
 
 
 class GatedSource:
@@ -94,7 +81,7 @@ def test_the_viewer_sends_every_calibrated_frame(sim_right, tmp_path):
         hand = expected[log_time]
         for f, finger in enumerate(FINGERS):
             # The received joint chain lands on the profile's calibrated fingertips of that frame.
-            np.testing.assert_allclose(_world_point(msg["transforms"], f"right_{finger}_tip"), hand.keypoints[KP_TIPS[f]], atol=1e-6)
+            np.testing.assert_allclose(world_point(msg["transforms"], f"right_{finger}_tip"), hand.keypoints[KP_TIPS[f]], atol=1e-6)
     assert all(len(m["imus"]) == 16 and m["joint_valid"] == [True] * 16 for _, m in got["/glove/right/health"])
 
 

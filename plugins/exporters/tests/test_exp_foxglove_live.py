@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from foxglove_client import FoxgloveClient, connect_when_served, free_port
+from foxglove_client import FoxgloveClient, connect_when_served, free_port, world_point
 
 from fsglove_sdk.calibration.profile import save_profile
 from fsglove_sdk.datamodel import ImuStatus
@@ -16,24 +16,10 @@ from fsglove_sdk.hand_stream import HandTracker
 from fsglove_sdk.pipeline import HandStage, LiveFrame, Pipeline, RetargetStage
 from fsglove_sdk.plugin_api import GROUP_RETARGETERS
 from fsglove_sdk.registry import load
-from fsglove_sdk.rotations import quat_to_matrix
 
 from fsglove_exporters.foxglove_live import FoxgloveLiveSink, parse_address
 
 TOPICS = ["/hand/right/tf", "/hand/right/scene", "/glove/right/health"]
-
-
-def _compose(transforms, frame):
-    """World position of ``frame`` through the received parent chain, m."""
-    by_child = {t["child_frame_id"]: t for t in transforms}
-    p = np.zeros(3)
-    while frame != "world":
-        t = by_child[frame]
-        tr, q = t["translation"], t["rotation"]
-        R = quat_to_matrix(np.array([q["w"], q["x"], q["y"], q["z"]]))
-        p = R @ p + np.array([tr["x"], tr["y"], tr["z"]])
-        frame = t["parent_frame_id"]
-    return p
 
 
 def _drain(client, topics, first_seq_time, count):
@@ -74,10 +60,10 @@ def test_a_protocol_client_subscribes_and_decodes_the_hand(sim_right, frames_rig
         frame = by_time[log_time]
         transforms = msg["transforms"]
         assert len(transforms) == 1 + 15 + 5
-        np.testing.assert_allclose(_compose(transforms, "right_wrist"), frame.world_p_wrist, atol=1e-9)
+        np.testing.assert_allclose(world_point(transforms, "right_wrist"), frame.world_p_wrist, atol=1e-9)
         for f, finger in enumerate(FINGERS):
             # The received chain of joint frames lands on the stream's own fingertip keypoints.
-            np.testing.assert_allclose(_compose(transforms, f"right_{finger}_tip"), frame.keypoints[KP_TIPS[f]], atol=1e-6)
+            np.testing.assert_allclose(world_point(transforms, f"right_{finger}_tip"), frame.keypoints[KP_TIPS[f]], atol=1e-6)
     meshes = [(t, m) for t, m in got["/hand/right/scene"] if len(m["entities"]) == 2]
     times = [t for t, _ in meshes]
     # 10 Hz mesh at 100 Hz frames: one mesh per 10 frames, exactly.
