@@ -119,7 +119,9 @@ def test_demo_records_its_tracker_stream_and_export_places_the_wrist_from_it(dem
     again, live = _frames(exported), _frames(out / "demo_right.openvr.jsonl")
     assert sorted(again) == sorted(live)
     live_tracked = [t for t in live if live[t]["tracked"]]
-    assert tracked == len(live_tracked) > 50 and all(again[t]["tracked"] for t in live_tracked)
+    # Every frame the live session placed is placed again; on a busy machine the export places more
+    # (samples that reached the live path after their frame had left are in the file).
+    assert tracked >= len(live_tracked) > 50 and all(again[t]["tracked"] for t in live_tracked)
     gap_m = np.array([np.linalg.norm(_wrist(again[t]) - _wrist(live[t])) for t in live_tracked])
     # Same samples, same clock and offset: the same interpolated wrist, except for a frame the live
     # path held on the newest sample (≤ 20 ms ahead of it), which the export interpolates.
