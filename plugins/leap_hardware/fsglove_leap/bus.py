@@ -23,6 +23,9 @@ from fsglove_leap import control_table as ct
 _IO_ERRORS = (serial.SerialException, OSError, termios.error)
 """What pyserial and termios raise when the port disappears under an open handle."""
 
+RETRY_BACKOFF_S = 0.005
+"""Wait after the first unconfirmed register write of a servo, s; doubled after each further one."""
+
 
 class LeapBusError(RuntimeError):
     """The bus cannot be used: wrong port, missing servo, lost port, refused write."""
@@ -144,7 +147,7 @@ class DynamixelBus:
         vals = [int(values)] * len(ids) if np.ndim(values) == 0 else [int(v) for v in values]
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[reg.size]
         for i, v in zip(ids, vals):
-            for _ in range(attempts):
+            for attempt in range(attempts):
                 try:
                     result, error = fn(self._port, i, reg.address, ct.to_unsigned(v, reg.size))
                 except _IO_ERRORS as exc:
@@ -153,6 +156,9 @@ class DynamixelBus:
                     break
                 self.counters.rx_timeout += result == dxl.COMM_RX_TIMEOUT
                 self.counters.rx_corrupt += result == dxl.COMM_RX_CORRUPT
+                # A reply late past the SDK's few-ms timeout (a busy host) gets more time before the
+                # next try, which clears it from the port: 5, 10, 20, 40 ms.
+                time.sleep(RETRY_BACKOFF_S * 2**attempt if attempt < attempts - 1 else 0.0)
             if result != dxl.COMM_SUCCESS:
                 raise LeapBusError(f"{self.port_name}: servo {i} did not confirm {reg.name} = {v} ({self._ph.getTxRxResult(result)})")
             if error:
