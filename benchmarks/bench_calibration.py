@@ -156,6 +156,12 @@ def run_subject(seed: int, seconds: float, eval_every: int, stretch: float, mism
     return out
 
 
+def _accuracy(joint_deg: list, tip_mm: list, mesh_mm: list) -> dict[str, float]:
+    """The JSON accuracy keys over subjects' per-frame errors."""
+    return {"joint_mean_deg": _mean(joint_deg), "joint_p95_deg": _p95(joint_deg),
+            "fingertip_mean_mm": _mean(tip_mm), "mesh_mean_mm": _mean(mesh_mm)}  # fmt: skip
+
+
 def _cohort_tables(name: str, results: list[dict], args) -> dict:
     """Print one cohort's tables; return its JSON summary."""
     n = len(results)
@@ -179,8 +185,7 @@ def _cohort_tables(name: str, results: list[dict], args) -> dict:
               f"{_mean(r['pinch_mm']):.2f} | {_p95(r['pinch_mm']):.2f} | {_mean(r['mesh_mm']):.2f} | "
               f"{_mean(r['shape_mm']):.2f} | {ms} | {refused[m]}/{n} | {failures[m]} |")  # fmt: skip
         summary[m] = {
-            "joint_mean_deg": _mean(r["joint_deg"]), "joint_p95_deg": _p95(r["joint_deg"]),
-            "fingertip_mean_mm": _mean(r["tip_mm"]), "mesh_mean_mm": _mean(r["mesh_mm"]),
+            **_accuracy(r["joint_deg"], r["tip_mm"], r["mesh_mm"]),
             "pinch_mean_mm": _mean(r["pinch_mm"]), "compute_median_ms": float(np.median(r["ms"])), "failures": failures[m],
         }  # fmt: skip
     print()
@@ -253,8 +258,7 @@ def _family_tables(by_family: dict[str, list[dict]]) -> dict:
             if not rows:
                 row[m] = {"failures": failures}
                 continue
-            row[m] = {"joint_mean_deg": _mean([r["joint_deg"] for r in rows]), "joint_p95_deg": _p95([r["joint_deg"] for r in rows]),
-                      "fingertip_mean_mm": _mean([r["tip_mm"] for r in rows]), "mesh_mean_mm": _mean([r["mesh_mm"] for r in rows]),
+            row[m] = {**_accuracy(*([r[k] for r in rows] for k in ("joint_deg", "tip_mm", "mesh_mm"))),
                       "failures": failures, "subjects": len(rows)}  # fmt: skip
         summary[family] = row
         ours, base = row["ours"], row["three-pose only"]

@@ -101,8 +101,8 @@ class HandTracker:
         self.refiner = refiner
         self._hand = FastHand(model, profile.betas)
         self._model_q_imuworld = matrix_to_quat(profile.model_R_imuworld)
-        self._refined_link_R_imu: np.ndarray | None = None
-        self._refined_imu_q_link = np.empty((NUM_IMUS, 4))
+        self._refined_link_R_imu: np.ndarray | None = None  # the installations ``_refined_imu_q_link`` inverts
+        self._refined_imu_q_link: np.ndarray | None = None
         self._to_pose = ImuToPose(profile.model_R_imuworld, profile.link_R_imu)
         self._last_pose = np.zeros((NUM_IMUS, 3))
         self._rest_wrist = self._hand.joints_rest[0].copy()
