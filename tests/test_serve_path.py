@@ -195,7 +195,12 @@ def test_one_reader_thread_reads_sixteen_ptys_without_loss():
         health = source.health()
         assert [h.frames - b for h, b in zip(health, before)] == [n_ticks] * NUM_IMUS  # none lost, none invented
         assert sum(h.crc_errors for h in health) == 0
-        assert source.sync.frames_emitted >= n_ticks, (source.sync.counters(), source.sync.late_per_imu, source.sync.gaps)
+        # The reader hands the synchronizer every sample it read. How they group into frames depends
+        # on timing (a reader stalled past the frame deadline on a busy host makes late samples and
+        # gaps), but every tick's slot is either emitted or reported as a gap.
+        counters = source.sync.counters()
+        assert counters["samples_in"] == sum(h.frames for h in health), counters
+        assert counters["frames_emitted"] + counters["gap_frames"] >= n_ticks, (counters, source.sync.gaps)
     finally:
         source.close()
         for p in ptys:
