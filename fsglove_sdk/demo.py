@@ -38,6 +38,7 @@ from fsglove_sdk.calibration.online import OnlineRefiner
 from fsglove_sdk.calibration.profile import load_profile, save_profile
 from fsglove_sdk.calibration.session import CalibrationSession, StepState
 from fsglove_sdk.datamodel import HandSide
+from fsglove_sdk.driver.config import SyncConfig
 from fsglove_sdk.frame_queue import SourceIdleError
 from fsglove_sdk.hand.anatomy import model_joint_frames
 from fsglove_sdk.hand.fast import FastHand
@@ -88,6 +89,12 @@ LOSSLESS_FRAMES = 1_000_000
 
 LOSSLESS_SLOWDOWN = 10.0
 """A run that is not live may take this many times the stream's length to process it."""
+
+LOSSLESS_SYNC_WAIT_MS = 500.0
+"""A run that is not live: the server's synchronizer waits this long for an IMU before a frame goes
+out without it (``[sync] latency_ms``), so a glove writer or server descheduled for less on a busy
+machine leaves no IMU stale. A complete frame still goes out at once, and a lost sample waits only
+until a later frame completes."""
 
 MIN_COMPARED = 0.9
 """``fsglove demo`` fails when fewer streamed frames than this share could be compared."""
@@ -343,7 +350,8 @@ class _HandRun:
     def start(self) -> None:
         """Open the ports, start ``fsglove serve`` and the client, then the glove and the tracker."""
         self.glove.open()
-        config = self.glove.write_config(self.out_dir / f"glove_{self.hand.value}.toml")
+        sync = None if self.live else SyncConfig(latency_ms=LOSSLESS_SYNC_WAIT_MS)
+        config = self.glove.write_config(self.out_dir / f"glove_{self.hand.value}.toml", sync)
         port = _free_port()
         self._server = subprocess.Popen(
             [sys.executable, "-m", "fsglove_sdk.cli.main", "serve", "--config", str(config), "--bind", f"127.0.0.1:{port}"],
