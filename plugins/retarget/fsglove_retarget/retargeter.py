@@ -38,7 +38,7 @@ from fsglove_retarget.collision import FingerCollisionLimit
 from fsglove_retarget.config import RobotConfigError, RobotHandConfig, robot_config
 from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
 from fsglove_retarget.metrics import robot_metrics
-from fsglove_retarget.robot import RobotHand, chain_points, load_robot, palm_pose
+from fsglove_retarget.robot import RobotHand, chain_points, finger_qpos_index, load_robot, palm_pose
 from fsglove_retarget.targets import (
     FINGER_KEYPOINTS,
     MIRROR_X,
@@ -57,6 +57,12 @@ PINCHED_M = 0.003
 
 _DT = 1.0
 """The IK step is a displacement: mink limits see dt = 1 (a velocity bound is then a step bound)."""
+
+SEED_ITERATIONS = 200
+"""Most IK iterations of the solve that finds a robot's contact posture for one pinch (once per finger)."""
+
+SEED_MAX_DEPTH_M = 0.001
+"""A posture reached from a pinch seed is taken only if no pad is deeper than this in another finger, m."""
 
 
 @dataclass(frozen=True)
@@ -80,10 +86,17 @@ class RetargetOptions:
             and ``FingerCollisionLimit`` for the pads against the other fingers).
         collision_detection_m: Pads closer than this to another finger's geometry get a non-penetration row, m
             (0: no pad–finger collision rows).
-        finger_share: How much the long fingers move to close a pinch (0: the thumb alone, 1: both alike).
+        finger_share: How much the long fingers move to close a pinch (0: the thumb alone, 1: both alike,
+            2: the finger twice as much as the thumb).
+        finger_release: Fraction of a long finger's own position cost dropped at full aperture weight
+            (1: while pinching, the finger goes where the pinch needs it, not to the human's fingertip).
         aperture_open_m: Pad gap from which the thumb alone sets the aperture, along its own direction, m.
         smoothing: Exponential filter on the output, 0 (off) to < 1 (weight of the previous output).
         max_reach: Targets farther from a finger's base than this × its length are pulled in.
+        reseed_pinch: When a full-weight pinch ends more than ``PINCHED_M`` off its gap (the IK
+            stopped against another link of the hand), solve the frame again from the robot's own
+            contact posture for that pinch and keep whichever lands nearer the gap.
+        reseed_step_rad: Largest move of any joint toward that contact posture in one frame, rad.
     """
 
     iterations: int = 2
@@ -100,10 +113,13 @@ class RetargetOptions:
     aperture_scale: float = 1.0
     contact_gain: float = 0.85
     collision_detection_m: float = 0.02
-    finger_share: float = 1.0
+    finger_share: float = 2.0
+    finger_release: float = 1.0
     aperture_open_m: float = 0.03
     smoothing: float = 0.0
     max_reach: float = 1.2
+    reseed_pinch: bool = True
+    reseed_step_rad: float = 0.15
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -256,6 +272,15 @@ class MinkRetargeter(Retargeter):
             # The thumb–finger pad pairs are the apertures' (PadContactLimit); the rest: no interpenetration.
             governed = [(self._thumb, f) for f in self._pinch_fingers]
             self._limits.append(FingerCollisionLimit(self.hand, governed, self.options.contact_gain, 0.0, self.options.collision_detection_m))
+        # The thumb's and each pinching finger's joints: what a pinch seed sets.
+        self._seed_qpos = {f: np.concatenate([finger_qpos_index(self.hand, self._thumb), finger_qpos_index(self.hand, f)])
+                           for f in self._pinch_fingers}  # fmt: skip
+        self._seeds: dict[str, np.ndarray | None] = {}
+        self._collisions = next((lim for lim in self._limits if isinstance(lim, FingerCollisionLimit)), None)
+        self.reseed_tries = 0
+        """Frames where a pinch ended off its gap and was solved again from its seed."""
+        self.reseeded = 0
+        """Of those, the frames that kept the second solve."""
         order = self.config.hardware_joints or self.hand.joint_names
         index = {n: i for i, n in enumerate(self.hand.joint_names)}
         self._hardware_index = np.array([index[n] for n in order], dtype=int)
@@ -414,8 +439,10 @@ class MinkRetargeter(Retargeter):
         world_targets = np.array([targets[n] for n in self._tip_names]) @ geo.world_R_palm.T + geo.world_p_palm
         self._tips.target[:] = world_targets
         # Within an aperture the thumb's place is set by the pad gaps: its own target only
-        # keeps it near the human's side of the pinch. The long fingers keep theirs.
-        release = [self.options.pinch_release * thumb_w if n == self._thumb else 0.0 for n in self._tip_names]
+        # keeps it near the human's side of the pinch. A long finger lets go of its own target only
+        # near contact, as the aperture task's finger share does.
+        near = {f: w * max(0.0, 1.0 - self.options.aperture_scale * distances[f] / self.options.aperture_open_m) for f, w in weights.items()}
+        release = [self.options.pinch_release * thumb_w if n == self._thumb else self.options.finger_release * near.get(n, 0.0) for n in self._tip_names]
         self._tips.set_costs(self.options.position_cost * (1.0 - np.array(release)))
         tasks = list(self._task_list)
         for name, w in weights.items():
@@ -424,15 +451,11 @@ class MinkRetargeter(Retargeter):
                 task.set_gap(self._conf, self.options.aperture_scale * distances[name], self.options.aperture_cost * w)
                 tasks.append(task)
         ok = True
+        start = data.qpos.copy()
         try:
-            for _ in range(self.options.iterations):
-                rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
-                G = np.vstack([c.G for c in rows]) if rows else None
-                h = np.concatenate([c.h for c in rows]) if rows else None
-                dq = self._ik.step(self._conf, tasks, G, h, self._constraints)
-                self._conf.update(data.qpos + dq)
-                if np.abs(dq).max() < self.options.converged_rad:
-                    break
+            self._solve(tasks, self.options.iterations)
+            if self.options.reseed_pinch:
+                self._reseed(start, tasks, weights, distances)
         except mink.NoSolutionFound:
             ok = False
             self.solver_failures += 1
@@ -451,6 +474,88 @@ class MinkRetargeter(Retargeter):
         diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held",
                                    pad_gaps)  # fmt: skip
         return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self._hardware(q), targets, diag)
+
+    def _solve(self, tasks: list[mink.Task], iterations: int) -> None:
+        """Up to ``iterations`` IK steps from the current configuration, with every limit."""
+        data = self._conf.data
+        for _ in range(iterations):
+            rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
+            G = np.vstack([c.G for c in rows]) if rows else None
+            h = np.concatenate([c.h for c in rows]) if rows else None
+            dq = self._ik.step(self._conf, tasks, G, h, self._constraints)
+            self._conf.update(data.qpos + dq)
+            if np.abs(dq).max() < self.options.converged_rad:
+                break
+
+    def _reseed(self, start: np.ndarray, tasks: list[mink.Task], weights: Mapping[str, float], distances: Mapping[str, float]) -> None:
+        """Solve again toward a pinch's seed posture where the frame's solve (from qpos ``start``) left that pinch off its gap.
+
+        A differential IK only slides along a surface: a thumb that met the finger's middle link
+        on its way stays there, short of the pad. The seed puts the thumb and that finger where
+        their pads touch; the frame's own tasks then move them from there.
+        """
+        data = self._conf.data
+        for k, f in enumerate(self._pinch_fingers):
+            if weights.get(f, 0.0) < 1.0:
+                continue
+            self._pairs.update(self._conf)
+            want = self.options.aperture_scale * distances[f]
+            before = abs(float(self._pairs.gap[k]) - want)
+            if before <= PINCHED_M:
+                continue
+            seed = self._seed(f)
+            if seed is None:
+                continue
+            self.reseed_tries += 1
+            first = data.qpos.copy()
+            # From where the frame started, toward the seed by a bounded step: a stuck pinch comes
+            # loose over a few frames, not in one jump.
+            q = start.copy()
+            joints = self._seed_qpos[f]
+            q[joints] += np.clip(seed[joints] - start[joints], -self.options.reseed_step_rad, self.options.reseed_step_rad)
+            self._conf.update(q)
+            self._aim(tasks, distances)
+            self._solve(tasks, self.options.iterations)
+            self._pairs.update(self._conf)
+            after = abs(float(self._pairs.gap[k]) - want)
+            deep = self._collisions is not None and self._collisions.distances(data).min() < -SEED_MAX_DEPTH_M
+            if after < before and not deep:
+                self.reseeded += 1
+            else:
+                self._conf.update(first)
+            self._aim(tasks, distances)
+
+    def _aim(self, tasks: list[mink.Task], distances: Mapping[str, float]) -> None:
+        """Point the frame's aperture tasks from the current configuration (their direction depends on it)."""
+        for task in tasks:
+            if isinstance(task, PadApertureTask):
+                name = self._pinch_fingers[task.index]
+                task.set_gap(self._conf, self.options.aperture_scale * distances[name], float(task.cost[0]))
+
+    def _seed(self, finger: str) -> np.ndarray | None:
+        """qpos where the thumb's and ``finger``'s pads touch, solved once from the relaxed posture (``None``: not found)."""
+        if finger in self._seeds:
+            return self._seeds[finger]
+        saved = self._conf.data.qpos.copy()
+        self._conf.update(self.hand.qpos_from_named(self.hand.relaxed))
+        task = self._gap_tasks[finger]
+        k = self._pinch_fingers.index(finger)
+        seed = None
+        try:
+            for _ in range(SEED_ITERATIONS):
+                task.set_gap(self._conf, 0.0, self.options.aperture_cost)
+                before = self._conf.data.qpos.copy()
+                self._solve([self._posture, task], 1)
+                if np.abs(self._conf.data.qpos - before).max() < 0.1 * self.options.converged_rad:
+                    break
+            self._pairs.update(self._conf)
+            if abs(float(self._pairs.gap[k])) <= PINCHED_M:
+                seed = self._conf.data.qpos.copy()
+        except mink.NoSolutionFound:
+            pass
+        self._seeds[finger] = seed
+        self._conf.update(saved)
+        return seed
 
     def _hardware(self, q: np.ndarray) -> np.ndarray:
         return q[self._hardware_index] + self.config.hardware_offset

@@ -279,3 +279,15 @@ def chain_points(hand: RobotHand, finger: str, named: np.ndarray) -> np.ndarray:
         raise RobotConfigError(f"{hand.config.name}: finger {finger!r} has no joint between palm and tip")
     return np.vstack(joints + [data.site_xpos[hand.tip_sites[finger]][None]])
 
+
+
+def finger_qpos_index(hand: RobotHand, finger: str) -> np.ndarray:
+    """``(K,)`` qpos addresses of the joints between the palm and ``finger``'s tip, palm side first."""
+    model = hand.model
+    palm = model.body(hand.config.palm_link).id
+    body = int(model.site_bodyid[hand.tip_sites[finger]])
+    out: list[int] = []
+    while body not in (palm, 0):
+        out[:0] = [int(model.jnt_qposadr[j]) for j in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body])]
+        body = int(model.body_parentid[body])
+    return np.array(out, dtype=int)
