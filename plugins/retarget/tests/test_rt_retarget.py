@@ -146,3 +146,42 @@ def test_human_keypoints_share_the_robot_frame(leap_right: MinkRetargeter, right
         human_dir = kp[FINGER_KEYPOINTS[f][3]] - kp[FINGER_KEYPOINTS[f][0]]
         cos = robot_dir @ human_dir / np.linalg.norm(robot_dir) / np.linalg.norm(human_dir)
         assert cos > 0.95, f"{f}: human finger at {np.degrees(np.arccos(cos)):.0f}° from the robot's"
+
+
+def test_a_pinch_stuck_against_the_fingers_middle_link_comes_loose() -> None:
+    # The left LEAP's thumb meets the middle finger's DIP link before its pad on this sweep: the
+    # plain solve rests there 3.7 mm short (FingerCollisionLimit). Released finger and pinch seeds close it.
+    from fsglove_sdk.sim.pinch import pinch_pose
+
+    from fsglove_retarget.collision import FingerCollisionLimit
+
+    model = load_hand_model("left")
+    betas = np.zeros(10)
+    rng = np.random.default_rng(0)
+    pinch_pose(model, betas, "index", rng)  # the middle pinch drawn second from this stream is the one that sticks
+    pinch = pinch_pose(model, betas, "middle", rng)
+    poses = pinch_sweep(pinch, np.zeros_like(pinch))
+    human = true_pulp_gaps(model, betas, poses, ("middle",))[:, 0]
+    frames = hand_frames(model, betas, poses)
+    touching = human < 0.001
+    assert touching.sum() > 15
+
+    def run(options: RetargetOptions) -> tuple[MinkRetargeter, np.ndarray, float]:
+        rt = MinkRetargeter("leap_left", model, options)
+        collisions = FingerCollisionLimit(rt.hand, [("thumb", f) for f in ("index", "middle", "ring")])
+        q, deepest = [], 0.0
+        for frame in frames:
+            q.append(rt.step(frame).positions)
+            deepest = min(deepest, float(collisions.distances(rt._conf.data).min()))
+        return rt, np.array(q), deepest
+
+    stuck_rt, stuck_q, _ = run(RetargetOptions(reseed_pinch=False, finger_release=0.0, finger_share=1.0))
+    stuck = commanded_kinematics(stuck_rt.hand, stuck_q, ("middle",))["pad_gap"][:, 0]
+    assert np.median(stuck[touching]) > PINCH_SUCCESS_M, "the plain solve stays on the DIP link (else this test shows nothing)"
+
+    rt, q, deepest = run(RetargetOptions())
+    gap = commanded_kinematics(rt.hand, q, ("middle",))["pad_gap"][:, 0]
+    assert np.mean(gap[touching] <= PINCH_SUCCESS_M) >= 0.9, np.round(gap[touching] * 1e3, 1)
+    assert rt.reseeded > 0 and rt.reseed_tries >= rt.reseeded
+    assert deepest > -0.002, "no pad deeper than 2 mm in another finger"
+    assert np.abs(np.diff(q, axis=0)).max() < 0.5, "the seed is approached in bounded steps, not one jump"
