@@ -182,7 +182,11 @@ def test_server_restart_is_reconnected_and_reported_as_a_gap():
     restarts = [g for g in src.gaps if g.reason == "server_restart"]
     assert len(restarts) == 1
     gap = restarts[0]
-    assert gap.after_seq == before[-1].seq
+    # The last frame of the first session: a frame it sent after the first collection ended (a busy
+    # machine) comes first in ``after``, before the new session's numbering starts again.
+    frames = before + after
+    restart_at = next(i for i in range(1, len(frames)) if frames[i].seq <= frames[i - 1].seq)
+    assert restart_at >= len(before) and gap.after_seq == frames[restart_at - 1].seq
     # about 0.4 s down plus reconnection: tens of frames at 100 Hz
     assert 20 <= gap.missing <= 300
     assert gap.end_ns - gap.start_ns >= 0.35e9
