@@ -368,8 +368,11 @@ class CalibrationSession:
             turned = np.rad2deg(np.nan_to_num(quat_angle(quats, first[None]), nan=0.0).max(axis=0))
         lazy = [k for k in range(1, NUM_IMUS) if not turned[k] >= self.options.min_motion_deg]
         if lazy:
+            # How much of the window each lazy IMU was fresh in tells a still finger from a failing link.
+            fresh = (~np.isnan(quats[..., 0])).mean(axis=0)
             self._message = self.last_rejection = (
-                "Keep moving: not enough motion yet from " + ", ".join(f"IMU {k} ({JOINT_NAMES[k]})" for k in lazy)
+                "Keep moving: not enough motion yet from "
+                + ", ".join(f"IMU {k} ({JOINT_NAMES[k]}, {turned[k]:.0f}°, fresh in {fresh[k]:.0%} of frames)" for k in lazy)
                 + "; move every finger through its range.")  # fmt: skip
         elif complete < self.options.min_complete_frames:
             self._message = self.last_rejection = (
