@@ -19,20 +19,12 @@ import numpy as np
 from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
 from mink.limits.limit import Constraint
 
-from fsglove_retarget.robot import RobotHand
+from fsglove_retarget.robot import RobotHand, finger_chain
 
 
 def finger_bodies(hand: RobotHand) -> dict[int, str]:
     """MuJoCo body id → robot finger name, for every body between the palm and each finger's tip (palm excluded)."""
-    model = hand.model
-    palm = model.body(hand.config.palm_link).id
-    out = {}
-    for name, sid in hand.tip_sites.items():
-        body = int(model.site_bodyid[sid])
-        while body not in (palm, 0):
-            out[body] = name
-            body = int(model.body_parentid[body])
-    return out
+    return {body: name for name in hand.tip_sites for body in finger_chain(hand, name)}
 
 
 def finger_collision_pairs(hand: RobotHand, governed: Iterable[tuple[str, str]] = ()) -> list[tuple[int, int]]:
@@ -98,10 +90,8 @@ class FingerCollisionLimit(mink.Limit):
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
         del dt  # The rows bound a displacement.
         data = configuration.data
-        diff = data.geom_xpos[self._a] - data.geom_xpos[self._b]
-        near = np.flatnonzero(np.einsum("ij,ij->i", diff, diff) <= self._reach * self._reach)
         G, h = [], []
-        for k in near:
+        for k in self._near(data):
             a, b = int(self._a[k]), int(self._b[k])
             dist = mujoco.mj_geomDistance(self.model, data, a, b, self.detection_m, self._fromto)
             if dist >= self.detection_m:
@@ -113,6 +103,18 @@ class FingerCollisionLimit(mink.Limit):
         if not G:
             return Constraint()
         return Constraint(G=np.array(G), h=np.array(h))
+
+    def _near(self, data: mujoco.MjData) -> np.ndarray:
+        """Indices of the pairs whose bounding spheres are within ``detection_m`` of each other."""
+        diff = data.geom_xpos[self._a] - data.geom_xpos[self._b]
+        return np.flatnonzero(np.einsum("ij,ij->i", diff, diff) <= self._reach * self._reach)
+
+    def deepest_m(self, data: mujoco.MjData) -> float:
+        """Smallest signed surface distance over the pairs near each other at ``data``'s kinematics, m
+        (``detection_m`` when none is near): negative is the deepest interpenetration."""
+        near = self._near(data)
+        return min((mujoco.mj_geomDistance(self.model, data, int(self._a[k]), int(self._b[k]), self.detection_m, self._fromto) for k in near),
+                   default=self.detection_m)  # fmt: skip
 
     def distances(self, data: mujoco.MjData, distmax: float = 0.05) -> np.ndarray:
         """``(len(pairs),)`` signed surface distance of every pair at ``data``'s kinematics, m (capped at ``distmax``)."""

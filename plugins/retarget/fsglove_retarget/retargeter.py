@@ -268,15 +268,16 @@ class MinkRetargeter(Retargeter):
             self._gap_tasks = {f: PadApertureTask(self._pairs, k, self.options.aperture_open_m, self.options.finger_share)
                                for k, f in enumerate(self._pinch_fingers)}  # fmt: skip
             self._limits.append(PadContactLimit(self._pairs, gain=self.options.contact_gain))
+        self._collisions: FingerCollisionLimit | None = None
         if self.hand.pad_geoms and self.options.collision_detection_m > 0.0:
             # The thumb–finger pad pairs are the apertures' (PadContactLimit); the rest: no interpenetration.
             governed = [(self._thumb, f) for f in self._pinch_fingers]
-            self._limits.append(FingerCollisionLimit(self.hand, governed, self.options.contact_gain, 0.0, self.options.collision_detection_m))
+            self._collisions = FingerCollisionLimit(self.hand, governed, self.options.contact_gain, 0.0, self.options.collision_detection_m)
+            self._limits.append(self._collisions)
         # The thumb's and each pinching finger's joints: what a pinch seed sets.
         self._seed_qpos = {f: np.concatenate([finger_qpos_index(self.hand, self._thumb), finger_qpos_index(self.hand, f)])
                            for f in self._pinch_fingers}  # fmt: skip
         self._seeds: dict[str, np.ndarray | None] = {}
-        self._collisions = next((lim for lim in self._limits if isinstance(lim, FingerCollisionLimit)), None)
         self.reseed_tries = 0
         """Frames where a pinch ended off its gap and was solved again from its seed."""
         self.reseeded = 0
@@ -518,7 +519,7 @@ class MinkRetargeter(Retargeter):
             self._solve(tasks, self.options.iterations)
             self._pairs.update(self._conf)
             after = abs(float(self._pairs.gap[k]) - want)
-            deep = self._collisions is not None and self._collisions.distances(data).min() < -SEED_MAX_DEPTH_M
+            deep = self._collisions is not None and self._collisions.deepest_m(data) < -SEED_MAX_DEPTH_M
             if after < before and not deep:
                 self.reseeded += 1
             else:

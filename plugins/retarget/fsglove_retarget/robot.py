@@ -257,12 +257,9 @@ def palm_pose(hand: RobotHand) -> tuple[np.ndarray, np.ndarray]:
     return data.xmat[bid].reshape(3, 3).copy(), data.xpos[bid].copy()
 
 
-def chain_points(hand: RobotHand, finger: str, named: np.ndarray) -> np.ndarray:
-    """``(K, 3)`` world positions of the joints from the palm to ``finger``'s tip, then the tip, m."""
+def finger_chain(hand: RobotHand, finger: str) -> list[int]:
+    """MuJoCo body ids between the palm (excluded) and ``finger``'s tip body, palm side first."""
     model = hand.model
-    data = mujoco.MjData(model)
-    data.qpos[:] = hand.qpos_from_named(named)
-    mujoco.mj_kinematics(model, data)
     palm = model.body(hand.config.palm_link).id
     body = int(model.site_bodyid[hand.tip_sites[finger]])
     bodies = []
@@ -271,23 +268,26 @@ def chain_points(hand: RobotHand, finger: str, named: np.ndarray) -> np.ndarray:
             raise RobotConfigError(f"{hand.config.name}: tip of finger {finger!r} is not below palm_link {hand.config.palm_link!r}")
         bodies.append(body)
         body = int(model.body_parentid[body])
-    joints = []
-    for b in reversed(bodies):
-        for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
-            joints.append(data.xanchor[j].copy())
+    return bodies[::-1]
+
+
+def _body_joints(model: mujoco.MjModel, body: int) -> range:
+    return range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body])
+
+
+def chain_points(hand: RobotHand, finger: str, named: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` world positions of the joints from the palm to ``finger``'s tip, then the tip, m."""
+    model = hand.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = hand.qpos_from_named(named)
+    mujoco.mj_kinematics(model, data)
+    joints = [data.xanchor[j].copy() for b in finger_chain(hand, finger) for j in _body_joints(model, b)]
     if not joints:
         raise RobotConfigError(f"{hand.config.name}: finger {finger!r} has no joint between palm and tip")
     return np.vstack(joints + [data.site_xpos[hand.tip_sites[finger]][None]])
 
 
-
 def finger_qpos_index(hand: RobotHand, finger: str) -> np.ndarray:
     """``(K,)`` qpos addresses of the joints between the palm and ``finger``'s tip, palm side first."""
     model = hand.model
-    palm = model.body(hand.config.palm_link).id
-    body = int(model.site_bodyid[hand.tip_sites[finger]])
-    out: list[int] = []
-    while body not in (palm, 0):
-        out[:0] = [int(model.jnt_qposadr[j]) for j in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body])]
-        body = int(model.body_parentid[body])
-    return np.array(out, dtype=int)
+    return np.array([model.jnt_qposadr[j] for b in finger_chain(hand, finger) for j in _body_joints(model, b)], dtype=int)
