@@ -153,12 +153,19 @@ def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
     clock = FakeClock()
     with LeapHardwareOutput("leap_right", sim.port, clock=clock, telemetry_hz=1000.0, latency_timer_ms=1.0) as out:
         out.start()
+        # Each fault phase lasts until the output has met its fault: how many telemetry reads fall
+        # in a fixed number of frames depends on how busy the machine is.
+        k = 0
+        deadline = time.monotonic() + 20
         sim.set_faults(corrupt_every=37)
-        for k in range(1, 60):
+        while (k < 59 or out.stats()["status_corrupt"] == 0) and time.monotonic() < deadline:
+            k += 1
             clock.t = 0.01 * k
             out.command(FLAT)
         sim.set_faults(drop_every=53)
-        for k in range(60, 100):
+        start = k
+        while (k < start + 40 or out.stats()["status_missing"] == 0) and time.monotonic() < deadline:
+            k += 1
             clock.t = 0.01 * k
             out.command(FLAT)
             # Frame-paced, so the output's thread gives up on a read with a lost packet (counted
@@ -166,7 +173,7 @@ def test_corrupt_and_missing_status_packets_are_counted_not_fatal(sim):
             time.sleep(0.01)
         stats = out.stats()
         assert stats["status_corrupt"] > 0 and stats["status_missing"] > 0 and stats["reads_ok"] > 0
-        assert stats["goal_writes"] == 100 and stats["error"] == ""
+        assert stats["goal_writes"] == k + 1 and stats["error"] == ""  # every goal written, and the start's
         assert sim.stats.corrupted_sent > 0 and sim.stats.dropped_sent > 0
 
 
