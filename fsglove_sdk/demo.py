@@ -47,7 +47,7 @@ from fsglove_sdk.hand.model_data import KP_TIPS, KP_WRIST, PULP_GROUPS
 from fsglove_sdk.hand.resolve import load_hand_model
 from fsglove_sdk.hand_stream import HandFrame, HandTracker
 from fsglove_sdk.metrics import joint_angle_error, pinch_distance
-from fsglove_sdk.pipeline import SINK_CLOSE_S, ExporterSink, HandStage, LiveFrame, Pipeline, ProcessSink, RetargetStage, TrackerStage
+from fsglove_sdk.pipeline import SINK_CLOSE_S, TRACKER_HOLD_S, ExporterSink, HandStage, LiveFrame, Pipeline, ProcessSink, RetargetStage, TrackerStage
 from fsglove_sdk.plugin_api import GROUP_EXPORTERS, GROUP_RETARGETERS, GROUP_TRACKERS
 from fsglove_sdk.registry import load
 from fsglove_sdk.report import HandTake, write_pictures
@@ -56,9 +56,6 @@ from fsglove_sdk.sim.calibration_user import PINCH_FINGERS, session_motion, subj
 from fsglove_sdk.sim.glove import SimulatedGlove
 from fsglove_sdk.tracking import PoseAligner, dorsal_angular_speed, estimate_time_offset, tracker_angular_speed
 from fsglove_sdk.transport.client_source import GrpcGloveSource
-
-TRACKER_HOLD_S = 0.02
-"""A glove frame up to this much newer than the newest tracker pose gets that pose (the tracker lags a few ms)."""
 
 CAPTURE_TRACKER_WAIT_S = 0.05
 """How long the calibration capture waits for the tracker pose at a glove frame's time."""
@@ -471,7 +468,7 @@ class _HandRun:
                               name="exporters", close_s=close_s)  # fmt: skip
         scoring = _ScoringSink(self._client)
         pipeline = Pipeline(
-            [TrackerStage(self._aligner, hold_s=TRACKER_HOLD_S, record=True), HandStage(HandTracker(profile, self.model, refiner=refiner)),
+            [TrackerStage(self._aligner, record=True), HandStage(HandTracker(profile, self.model, refiner=refiner)),
              RetargetStage(retargeter)],
             [exports, scoring],
             stop=self._session_over,

@@ -102,6 +102,11 @@ def arrival_time_ns(frame: GloveFrame) -> int:
     return min(times) if times else frame.frame_time_ns
 
 
+TRACKER_HOLD_S = 0.02
+"""A glove frame up to this much newer than the newest tracker pose gets that pose, s (the tracker lags
+a few ms): the live default, and what ``fsglove export`` applies at the end of a recorded tracker stream."""
+
+
 class TrackerStage:
     """Looks up the dorsal tracker's pose at the frame's time (a ``PoseAligner``).
 
@@ -119,7 +124,7 @@ class TrackerStage:
     RECORD_LEAD_S = 0.5
     """Tracker samples older than the first frame by up to this much are recorded with it, s."""
 
-    def __init__(self, aligner: Any, wait_s: float = 0.0, hold_s: float = 0.02, record: bool = False) -> None:
+    def __init__(self, aligner: Any, wait_s: float = 0.0, hold_s: float = TRACKER_HOLD_S, record: bool = False) -> None:
         self.aligner = aligner
         self.wait_s = wait_s
         self.hold_s = hold_s

@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
     from fsglove_sdk.datamodel import GloveFrame, HandSide, RigidBodyPose
     from fsglove_sdk.hand import load_hand_model
     from fsglove_sdk.hand_stream import HandTracker
+    from fsglove_sdk.pipeline import TRACKER_HOLD_S
     from fsglove_sdk.plugin_api import GROUP_EXPORTERS
     from fsglove_sdk.registry import PluginError, load
 
@@ -225,7 +226,8 @@ def run(args: argparse.Namespace) -> int:
                 if args.to == "mcap" or getattr(exporter_cls, "raw", False):
                     exporter.write(value)
                 buffer = buffers.get(hand.value, buffers.get(None))
-                pose = None if buffer is None else buffer.at(value.frame_time_ns)
+                # As live: a frame just past the newest recorded sample (the end of the take) holds it.
+                pose = None if buffer is None else buffer.at(value.frame_time_ns, hold_s=TRACKER_HOLD_S)
                 hand_frame = trackers[hand].process(value, pose)
                 tracked += bool(hand_frame.tracked)
                 exporter.write(hand_frame)
