@@ -24,7 +24,11 @@ _IO_ERRORS = (serial.SerialException, OSError, termios.error)
 """What pyserial and termios raise when the port disappears under an open handle."""
 
 RETRY_BACKOFF_S = 0.005
-"""Wait after the first unconfirmed register write of a servo, s; doubled after each further one."""
+"""Wait after the first unconfirmed register write of a servo, s; doubled after each further one, up to 80 ms."""
+
+RETRY_WINDOW_S = 1.0
+"""An unconfirmed register write is tried again until this long after its first try, s (and at least
+``attempts`` times): a busy host may leave a status packet unread for longer than a few backoffs."""
 
 
 class LeapBusError(RuntimeError):
@@ -139,15 +143,17 @@ class DynamixelBus:
     def write(self, reg: ct.Register, values: int | Sequence[int], ids: Sequence[int] | None = None, attempts: int = 5) -> None:
         """Write ``reg`` on each servo (one value, or one per id) and check every status packet.
 
-        A lost, late or corrupt status packet is retried (``attempts`` tries; a write is idempotent);
-        a servo that answers with an error byte is not.
+        A lost, late or corrupt status packet is retried (at least ``attempts`` tries, for at least
+        ``RETRY_WINDOW_S``; a write is idempotent); a servo that answers with an error byte is not.
         """
         self.drop_pending_read()
         ids = self.ids if ids is None else tuple(ids)
         vals = [int(values)] * len(ids) if np.ndim(values) == 0 else [int(v) for v in values]
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx, 4: self._ph.write4ByteTxRx}[reg.size]
         for i, v in zip(ids, vals):
-            for attempt in range(attempts):
+            give_up = time.monotonic() + RETRY_WINDOW_S
+            attempt = 0
+            while True:
                 try:
                     result, error = fn(self._port, i, reg.address, ct.to_unsigned(v, reg.size))
                 except _IO_ERRORS as exc:
@@ -156,9 +162,12 @@ class DynamixelBus:
                     break
                 self.counters.rx_timeout += result == dxl.COMM_RX_TIMEOUT
                 self.counters.rx_corrupt += result == dxl.COMM_RX_CORRUPT
+                attempt += 1
+                if attempt >= attempts and time.monotonic() >= give_up:
+                    break
                 # A reply late past the SDK's few-ms timeout (a busy host) gets more time before the
-                # next try, which clears it from the port: 5, 10, 20, 40 ms.
-                time.sleep(RETRY_BACKOFF_S * 2**attempt if attempt < attempts - 1 else 0.0)
+                # next try, which clears it from the port: 5, 10, 20, 40, 80, 80 … ms.
+                time.sleep(RETRY_BACKOFF_S * 2 ** min(attempt - 1, 4))
             if result != dxl.COMM_SUCCESS:
                 raise LeapBusError(f"{self.port_name}: servo {i} did not confirm {reg.name} = {v} ({self._ph.getTxRxResult(result)})")
             if error:
