@@ -11,8 +11,10 @@ def test_calibrate_writes_a_profile_that_profile_show_reads(tmp_path, capsys):
     seed = 3
     ruler = measure_hand(load_hand_model("right"), subject_betas(seed))
     out = tmp_path / "me_right.json"
+    # The driver waits up to 500 ms for a late IMU: on a busy machine a real-time capture would see
+    # stale IMUs (the calibration's own refusals are the session tests' business, not this CLI test's).
     rc = main([
-        "calibrate", "--source", f"sim:right,seed={seed},script=guided,duration=1", "-o", str(out), "--user", "ada",
+        "calibrate", "--source", f"sim:right,seed={seed},script=guided,duration=1,latency_ms=500", "-o", str(out), "--user", "ada",
         "--hand-length-mm", f"{ruler.length_m * 1e3:.0f}", "--hand-breadth-mm", f"{ruler.breadth_m * 1e3:.0f}",
     ])  # fmt: skip
     assert rc == 0, capsys.readouterr().err

@@ -121,5 +121,7 @@ def test_spec_errors_are_named():
         SimulatedGloveSource.from_spec("left,speed=3")
     with pytest.raises(ValueError, match="seed='x' is not a valid int"):
         SimulatedGloveSource.from_spec("seed=x")
+    with pytest.raises(ValueError, match="latency_ms=-1 must be >= 0"):
+        SimulatedGloveSource.from_spec("latency_ms=-1")
     with pytest.raises(ValueError, match="hand must be 'right' or 'left'"):
         SimulatedGloveSource.from_spec("middle")

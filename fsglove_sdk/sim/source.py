@@ -32,7 +32,7 @@ def calibration_motion(hand: HandSide | str, seed: int, free_s: float, rate_hz: 
     start, end = performance.spans["functional"]
     return motion, {**waits, "solved": len(performance.motion)}, {end: start}
 
-_SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str, "script": str}
+_SPEC_KEYS = {"seed": int, "rate": int, "duration": float, "profile": str, "script": str, "latency_ms": float}
 SCRIPTS = ("free", "calibration", "guided")
 
 
@@ -110,6 +110,8 @@ class SimulatedGloveSource(Source):
         ``script=guided`` is the same user following the app: it holds each pose until the
         consumer reports it captured (``calibration_captured``) and waits for the solve, as
         ``fsglove calibrate`` and ``fsglove view`` do. ``script=free`` (default) is random use.
+        ``latency_ms`` sets how long the driver's synchronizer waits for a late IMU (``[sync]
+        latency_ms``): a long wait keeps every IMU fresh through a busy machine's stalls, at that latency.
         """
         kwargs: dict[str, object] = {}
         for i, part in enumerate(p.strip() for p in spec.split(",") if p.strip()):
@@ -123,6 +125,11 @@ class SimulatedGloveSource(Source):
                 kwargs[{"rate": "rate_hz", "duration": "duration_s"}.get(key, key)] = _SPEC_KEYS[key](value)
             except ValueError:
                 raise ValueError(f"sim source: {key}={value!r} is not a valid {_SPEC_KEYS[key].__name__}") from None
+        if "latency_ms" in kwargs:
+            latency_ms = float(kwargs.pop("latency_ms"))  # type: ignore[arg-type]
+            if latency_ms < 0:
+                raise ValueError(f"sim source: latency_ms={latency_ms:g} must be >= 0")
+            kwargs["sync"] = SyncConfig(latency_ms=latency_ms)
         script = kwargs.pop("script", "free")
         if script not in SCRIPTS:
             raise ValueError(f"sim source: script={script!r}; use one of {list(SCRIPTS)}")
