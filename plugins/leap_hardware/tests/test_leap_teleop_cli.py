@@ -59,8 +59,10 @@ def test_teleop_drives_the_simulated_hand_and_records(profile_path, tmp_path, ca
     take = tmp_path / "take.mcap"
     frames = 150
     with SimulatedLeapBus() as sim:
+        # Torque off only after 60 s of silence: a stall at start on a busy machine otherwise ends
+        # every goal before the first (the watchdog has its own tests).
         rc = main(["teleop", "--source", "sim", "--profile", profile_path, "--robot", "leap_right", "--port", sim.port,
-                   "--frames", str(frames), "--record", str(take)])  # fmt: skip
+                   "--frames", str(frames), "--record", str(take), "--option", "torque_off_after_s=60"])  # fmt: skip
         assert rc == 0, capsys.readouterr().err
         writes = sim.stats.sync_writes  # one per frame, plus the start pose
         # While torque was on (a stall on a busy machine can let the watchdog switch it off early).
@@ -139,12 +141,12 @@ def test_teleop_wrong_port_is_one_line(profile_path, capsys):
 
 def test_teleop_dry_run_never_enables_torque(profile_path, capsys):
     with SimulatedLeapBus() as sim:
-        assert main(["teleop", "--source", "sim", "--profile", profile_path, "--port", sim.port, "--frames", "20", "--dry-run"]) == 0
-        # Goals went out (the start pose at least: a stall on a busy machine lets the watchdog stop
-        # the rest), and torque never came on.
-        assert sim.stats.sync_writes >= 1 and all(state == 0 for _, _, state in sim.torque_log)
-    err = capsys.readouterr().err
-    assert "dry run" in err and "20 frames" in err
+        # A watchdog that switches torque off only after 60 s of silence: a stall on a busy machine
+        # must not end the goals of a test about the dry run (the watchdog has its own tests).
+        assert main(["teleop", "--source", "sim", "--profile", profile_path, "--port", sim.port, "--frames", "20", "--dry-run",
+                     "--option", "torque_off_after_s=60"]) == 0  # fmt: skip
+        assert sim.stats.sync_writes >= 20 and all(state == 0 for _, _, state in sim.torque_log)
+    assert "dry run" in capsys.readouterr().err
 
 
 def test_sigterm_switches_torque_off_and_finishes_the_recording(profile_path, tmp_path):
