@@ -69,6 +69,15 @@ PHASE_MARGIN_S = 30.0
 CALIBRATION_BOUND_S = 60.0
 """Longest simulated calibration performance (a subject's is about 40 s)."""
 
+CAPTURE_SLOWDOWN = 2.0
+"""The calibration capture may take this many times the performance's length (the user waits at
+each step until it is captured, so a lagging consumer stretches the session)."""
+
+LOSSLESS_CAPTURE_SLOWDOWN = 4.0
+"""The same for a run that is not live: every frame is processed, so a busy machine stretches the
+capture further (a fresh-clone test run beside two busy processes missed 2×: 80 s for a 25-s
+performance, with seven of eight steps captured)."""
+
 AFTER_S = 120.0
 """Allowance for the steps without a deadline of their own: solve, tracker alignment, scoring, pictures."""
 
@@ -395,8 +404,7 @@ class _HandRun:
     def _calibrate(self, frames) -> tuple[CalibrationResult, list]:
         session = CalibrationSession()
         calib_frames = []
-        # The session plays in real time; twice its length is more than any delivery delay explains.
-        limit = 2 * self.calibration_s + PHASE_MARGIN_S
+        limit = (CAPTURE_SLOWDOWN if self.live else LOSSLESS_CAPTURE_SLOWDOWN) * self.calibration_s + PHASE_MARGIN_S
         deadline = time.monotonic() + limit
         shown = None
         progress = None
@@ -716,8 +724,8 @@ def run_demo(
         for i, hand in enumerate(sides)
     }
     # The backstop against a hang outside the phases: their deadlines added up, and the rest's allowance.
-    slowdown = 1.0 if live else LOSSLESS_SLOWDOWN
-    limit_s = START_S + (2 * CALIBRATION_BOUND_S + PHASE_MARGIN_S) + (slowdown * stream_s + PHASE_MARGIN_S) + AFTER_S
+    capture_slowdown, slowdown = (CAPTURE_SLOWDOWN, 1.0) if live else (LOSSLESS_CAPTURE_SLOWDOWN, LOSSLESS_SLOWDOWN)
+    limit_s = START_S + (capture_slowdown * CALIBRATION_BOUND_S + PHASE_MARGIN_S) + (slowdown * stream_s + PHASE_MARGIN_S) + AFTER_S
     deadline = time.monotonic() + limit_s
     reports: dict[str, HandReport] = {}
     errors: list[str] = []

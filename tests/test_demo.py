@@ -25,7 +25,7 @@ def demo(tmp_path_factory):
     return out, json.loads((out / "summary.json").read_text())
 
 
-# The fixture's demo on a busy machine: its own phase deadlines (run_demo's backstop, 390 s here) decide.
+# The fixture's demo on a busy machine: its own phase deadlines (run_demo's backstop, 510 s here) decide.
 pytestmark = pytest.mark.timeout(600)
 
 

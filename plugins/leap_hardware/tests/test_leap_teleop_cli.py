@@ -152,13 +152,14 @@ def test_teleop_dry_run_never_enables_torque(profile_path, capsys):
 def test_sigterm_switches_torque_off_and_finishes_the_recording(profile_path, tmp_path):
     take = tmp_path / "take.mcap"
     with SimulatedLeapBus() as sim:
+        # Torque off only after 60 s of silence, as in the test above: a stall at start on a busy
+        # machine would otherwise latch the watchdog's torque off and end the goals for good.
         proc = subprocess.Popen([sys.executable, "-m", "fsglove_sdk.cli.main", "teleop", "--source", "sim", "--profile",
-                                 profile_path, "--port", sim.port, "--record", str(take)], stderr=subprocess.PIPE, text=True,
-                                env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+                                 profile_path, "--port", sim.port, "--record", str(take), "--option", "torque_off_after_s=60"],
+                                stderr=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
         try:
-            # Goals flowing with torque switched on (a stall on a loaded machine may already have let the watchdog turn it off).
             def flowing():
-                return sim.stats.sync_writes > 20 and any(state == 1 for _, _, state in sim.torque_log)
+                return sim.stats.sync_writes > 20 and all(sim.torque().values())
 
             assert wait_for(lambda: flowing() or proc.poll() is not None, timeout_s=180)
             assert proc.poll() is None, proc.stderr.read()
