@@ -28,9 +28,10 @@ test: $(STAMP)
 test-serial: $(STAMP)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
-# The browser test drives the Debian chromium package (never a downloaded browser).
+# The browser test drives the Debian chromium package (never a downloaded browser); the BVH test
+# imports into the Debian blender package.
 test-slow: $(STAMP)
-	test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
+	test -x /usr/bin/chromium -a -x /usr/bin/blender || (apt-get update && apt-get install -y chromium && apt-get install -y --no-install-recommends blender)
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
 # bench_serve_cost counts instructions with valgrind callgrind (the Debian package).
