@@ -255,6 +255,66 @@ def test_an_http_archive_is_read_by_the_workers_and_its_changes_are_seen(http_ar
     assert _manifest(out)["tasks"]["take1/right"]["qa"]["frames"] == 50
 
 
+@pytest.fixture
+def s3_archive(archive: Path, monkeypatch):
+    """``(bucket URL, s3fs file system)``: two recordings in a bucket of a real S3 server (moto's) on loopback.
+
+    The endpoint reaches s3fs the way a user's would, through fsspec's environment configuration
+    (``FSSPEC_S3_ENDPOINT_URL``): this process reloads it, and the spawned workers read it at import.
+    """
+    pytest.importorskip("s3fs")
+    moto_server = pytest.importorskip("moto.server")
+    import fsspec.config
+
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    try:
+        host, port = server.get_host_and_port()
+        env = {"FSSPEC_S3_ENDPOINT_URL": f"http://{host}:{port}", "AWS_ACCESS_KEY_ID": "testing",
+               "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}  # fmt: skip
+        for key, value in env.items():
+            monkeypatch.setenv(key, value)
+        monkeypatch.setattr(fsspec.config, "conf", {})
+        fsspec.config.set_conf_env(fsspec.config.conf)
+        fs = fsspec.filesystem("s3", skip_instance_cache=True)
+        fs.mkdir("fsglove-archive")
+        for name in ("take0.mcap", "take1.mcap"):
+            fs.pipe(f"fsglove-archive/2026/{name}", (archive / name).read_bytes())
+        yield "s3://fsglove-archive/2026", fs
+    finally:
+        server.stop()
+
+
+def test_an_s3_archive_is_read_by_the_workers_and_its_changes_are_seen(s3_archive, archive: Path, tmp_path: Path) -> None:
+    base, fs = s3_archive
+    urls = [f"{base}/take0.mcap", f"{base}/take1.mcap"]
+    assert expand_inputs([f"{base}/*.mcap"]) == urls
+    with pytest.raises(InputError, match="nope.mcap: no such recording"):
+        expand_inputs([f"{base}/nope.mcap"])
+    out = tmp_path / "out"
+    engine = LocalEngine(2)  # spawned after the endpoint is in the environment
+    try:
+        report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
+        assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"] and report.planned == 2
+        m = _manifest(out)
+        assert sorted(m["inputs"]) == urls
+        assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(archive / "take1.mcap"))
+        assert {t["worker"]["pid"] for t in m["tasks"].values()} - {os.getpid()}  # the workers fetched them
+        with open(out / "take1" / "take1_left.bvh") as f:
+            assert Bvh(f.read()).nframes == 100
+        assert not (out / ".staging").exists()
+        again = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
+        assert again.planned == 0 and again.done == [] and len(again.skipped) == 4
+        # New bytes under the same key: a new ETag, converted again.
+        write_sim_recording(tmp_path / "new.mcap", duration_s=0.5, seed=8)
+        fs.pipe(f"{base}/take1.mcap", (tmp_path / "new.mcap").read_bytes())
+        changed = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
+        assert changed.planned == 1 and sorted(changed.done) == ["take1/left", "take1/right"]
+        assert _manifest(out)["tasks"]["take1/right"]["qa"]["frames"] == 50
+    finally:
+        engine.close()
+
+
 def _kill_mid_run(args: list[str], out: Path, timeout_s: float) -> set[str]:
     """Start ``fsglove batch``, kill its driver (and its process group) once a task is done; the done keys then."""
     proc = subprocess.Popen([*FSGLOVE, "batch", *args, "--out", str(out), "--quiet"], cwd=ROOT, start_new_session=True,

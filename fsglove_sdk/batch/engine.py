@@ -11,6 +11,7 @@ import concurrent.futures as cf
 import contextlib
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -95,16 +96,23 @@ class RayEngine:
     name = "ray"
 
     def __init__(self, workers: int, address: str | None = None) -> None:
+        token_mode = address and "RAY_AUTH_MODE" not in os.environ and os.path.isfile(os.path.expanduser("~/.ray/auth_token"))
+        if token_mode:
+            # A cluster started on this machine or account by Ray ≥ 2.5x authenticates with this token;
+            # a driver joining by address must say so itself. Ray reads the mode when it is imported.
+            os.environ["RAY_AUTH_MODE"] = "token"
+        already_imported = "ray" in sys.modules
         try:
             import ray
         except ImportError:
             raise EngineError("the ray engine needs Ray: pip install 'fsglove-sdk[batch]' (or use --engine local)") from None
+        if token_mode and already_imported:
+            # Imported before the mode was set: re-read the configuration, as Ray's own token setup does.
+            from ray._raylet import Config
+
+            Config.initialize("")
         self._ray = ray
         self._remotes: dict[Callable, Any] = {}
-        if address and "RAY_AUTH_MODE" not in os.environ and os.path.isfile(os.path.expanduser("~/.ray/auth_token")):
-            # A cluster started on this machine or account by Ray ≥ 2.5x authenticates with this token;
-            # a joining driver must say so itself.
-            os.environ["RAY_AUTH_MODE"] = "token"
         try:
             if address:
                 # One thread per task's BLAS/torch: the cluster's CPUs are the parallelism.

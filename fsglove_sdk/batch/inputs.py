@@ -26,18 +26,25 @@ class InputError(ValueError):
     """An input that names nothing readable; the message names the input."""
 
 
-def _fs(url: str):
+def url_fs(url: str):
+    """``(file system, path)`` of ``url``, its listings fresh; ``InputError`` for a scheme that cannot open.
+
+    fsspec keeps one file-system instance per process and caches what it listed (s3fs, HTTP):
+    an archive that changed since an earlier batch of this process must not look unchanged.
+    """
     import fsspec
 
     try:
-        return fsspec.core.url_to_fs(url)
+        fs, path = fsspec.core.url_to_fs(url)
     except (ValueError, ImportError) as exc:
         raise InputError(f"{url}: cannot open this scheme ({exc})") from None
+    fs.invalidate_cache()
+    return fs, path
 
 
 def protocol_of(url: str) -> str:
     """The fsspec scheme of ``url`` (``"file"`` for a plain path)."""
-    fs, _ = _fs(url)
+    fs, _ = url_fs(url)
     proto = fs.protocol
     return proto[0] if isinstance(proto, (tuple, list)) else proto
 
@@ -56,7 +63,7 @@ def _canonical(fs, path: str) -> str:
 
 def read_list_file(path: str) -> list[str]:
     """Input specs listed in a text file: one path, glob or URL a line; ``#`` starts a comment."""
-    fs, p = _fs(path)
+    fs, p = url_fs(path)
     try:
         with fs.open(p, "rt", encoding="utf-8") as f:
             text = f.read()
@@ -77,7 +84,7 @@ def expand_inputs(specs: Iterable[str]) -> list[str]:
     """
     out: set[str] = set()
     for spec in specs:
-        fs, path = _fs(spec)
+        fs, path = url_fs(spec)
         if any(ch in path for ch in "*?["):
             found = [p for p in fs.glob(path) if fs.isfile(p)]
         elif fs.isdir(path):
@@ -94,7 +101,7 @@ def expand_inputs(specs: Iterable[str]) -> list[str]:
 
 def content_hash(url: str) -> str:
     """SHA-256 of the object's bytes, hex."""
-    fs, path = _fs(url)
+    fs, path = url_fs(url)
     digest = hashlib.sha256()
     try:
         with fs.open(path, "rb") as f:
@@ -117,11 +124,11 @@ class LocalCopy:
         self.url = url
         self._temp: str | None = None
         if is_local(url):
-            _, p = _fs(url)
+            _, p = url_fs(url)
             self.path = p
             self.sha256 = content_hash(p)
             return
-        fs, p = _fs(url)
+        fs, p = url_fs(url)
         fd, name = tempfile.mkstemp(prefix="fsglove-batch-", suffix=RECORDING_SUFFIX, dir=scratch_dir)
         self._temp = name
         digest = hashlib.sha256()

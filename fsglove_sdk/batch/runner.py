@@ -21,7 +21,7 @@ from typing import Any
 
 from fsglove_sdk import __version__
 from fsglove_sdk.batch import tasks as task_fns
-from fsglove_sdk.batch.inputs import DRIVER_ONLY_PROTOCOLS, LocalCopy, expand_inputs, protocol_of
+from fsglove_sdk.batch.inputs import DRIVER_ONLY_PROTOCOLS, LocalCopy, expand_inputs, protocol_of, url_fs
 from fsglove_sdk.batch.manifest import Manifest, params_hash
 from fsglove_sdk.batch.qa import QA_FORMATS, parquet_available, summary, table_csv, write_table_parquet
 
@@ -77,9 +77,7 @@ def recording_names(urls: Sequence[str]) -> dict[str, str]:
 
 
 def _fingerprint(url: str) -> str:
-    import fsspec
-
-    fs, path = fsspec.core.url_to_fs(url)
+    fs, path = url_fs(url)
     info = fs.info(path)
     # What each store reports of a change: local mtime, S3 LastModified/ETag, HTTP Last-Modified/ETag, GCS md5Hash.
     keys = ("size", "mtime", "LastModified", "Last-Modified", "ETag", "etag", "md5Hash", "created")
