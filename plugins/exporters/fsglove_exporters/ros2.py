@@ -29,6 +29,8 @@ time are the frames' host times (the SDK's monotonic clock), ns.
 
 from __future__ import annotations
 
+import functools
+import math
 import struct
 from collections.abc import Mapping
 from typing import Any
@@ -92,8 +94,6 @@ MESSAGE_DEFINITIONS = {
 
 CDR_HEADER = b"\x00\x01\x00\x00"
 """CDR little endian encapsulation, as ROS 2's rmw writes it."""
-
-_ZERO9 = struct.pack("<9d", *([0.0] * 9))
 
 
 class CdrWriter:
@@ -169,15 +169,32 @@ def encode_tf(time_ns: int, names: list[tuple[str, str]], p: np.ndarray, xyzw: n
     return bytes(w.buf)
 
 
-def encode_imu(time_ns: int, frame_id: str, q_wxyz: np.ndarray, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray) -> bytes:
-    """``sensor_msgs/msg/Imu`` CDR bytes (covariances zero: unknown)."""
+_IMU_STAMP = struct.Struct("<iI")
+_IMU_BODY = struct.Struct("<4d72x3d72x3d72x")
+"""Orientation x,y,z,w, then angular velocity and linear acceleration, each followed by its zero covariance."""
+
+
+@functools.lru_cache(maxsize=256)
+def _imu_frame_id(frame_id: str) -> bytes:
+    """The header's ``frame_id`` string after the stamp, padded so the float64 body is 8-aligned."""
     w = CdrWriter()
-    w.stamp(time_ns)
+    w.stamp(0)
     w.string(frame_id)
-    qw, qx, qy, qz = (float(v) for v in q_wxyz)
-    w.float64s(struct.pack("<4d", qx, qy, qz, qw) + _ZERO9 + struct.pack("<3d", *gyro_rad_s) + _ZERO9
-               + struct.pack("<3d", *acc_m_s2) + _ZERO9)  # fmt: skip
-    return bytes(w.buf)
+    w._align(8)
+    return bytes(w.buf[len(CDR_HEADER) + _IMU_STAMP.size :])
+
+
+def encode_imu(time_ns: int, frame_id: str, q_wxyz: np.ndarray, gyro_rad_s: np.ndarray, acc_m_s2: np.ndarray) -> bytes:
+    """``sensor_msgs/msg/Imu`` CDR bytes (covariances zero: unknown).
+
+    Packed in one go (16 of these go out per glove frame): the layout is ``CdrWriter``'s, and
+    a test compares the bytes with mcap-ros2-support's encoder.
+    """
+    ns = max(int(time_ns), 0)
+    qw, qx, qy, qz = np.asarray(q_wxyz, dtype=float).tolist()
+    values = np.asarray(gyro_rad_s, dtype=float).tolist() + np.asarray(acc_m_s2, dtype=float).tolist()
+    return b"".join((CDR_HEADER, _IMU_STAMP.pack(ns // 1_000_000_000, ns % 1_000_000_000), _imu_frame_id(frame_id),
+                     _IMU_BODY.pack(qx, qy, qz, qw, *values)))  # fmt: skip
 
 
 def encode_joint_state(time_ns: int, names: list[str], positions: np.ndarray) -> bytes:
@@ -268,11 +285,13 @@ class Ros2Exporter(Exporter):
 
     def _write_glove(self, frame: GloveFrame) -> None:
         side = HandSide.parse(frame.hand).value
+        fresh = frame.fresh.tolist()
         for k, s in enumerate(frame.samples):
-            if s is None or not frame.fresh[k] or s.status & ImuStatus.MISSING:
+            if s is None or not fresh[k] or s.status & ImuStatus.MISSING:
                 continue
-            self._write(f"/glove/{side}/imu{k}", "sensor_msgs/msg/Imu", s.host_time_ns,
-                        encode_imu(s.host_time_ns, f"{side}_imu{k}", s.quat, np.deg2rad(s.gyro), np.asarray(s.acc) * STANDARD_GRAVITY))  # fmt: skip
+            gyro = [math.radians(v) for v in s.gyro.tolist()]
+            acc = [v * STANDARD_GRAVITY for v in s.acc.tolist()]
+            self._write(f"/glove/{side}/imu{k}", "sensor_msgs/msg/Imu", s.host_time_ns, encode_imu(s.host_time_ns, f"{side}_imu{k}", s.quat, gyro, acc))
 
     def flush(self) -> None:
         """Push what was written to the OS (the open chunk stays open)."""

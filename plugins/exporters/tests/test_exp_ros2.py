@@ -109,20 +109,24 @@ def test_cdr_bytes_equal_the_reference_encoder(frames_right, sim_right, kind):
         ref = serialize_dynamic("tf2_msgs/msg/TFMessage", TF_MESSAGE)["tf2_msgs/msg/TFMessage"](msg)
     elif kind == "imu":
         s = sim_right.frames[5].samples[3]
-        ours = encode_imu(t, "right_imu3", s.quat, np.deg2rad(s.gyro), s.acc * 9.80665)
         w, x, y, z = s.quat.tolist()
-        msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "right_imu3"},
-               "orientation": {"x": x, "y": y, "z": z, "w": w}, "orientation_covariance": [0.0] * 9,
-               "angular_velocity": dict(zip("xyz", np.deg2rad(s.gyro).tolist())), "angular_velocity_covariance": [0.0] * 9,
-               "linear_acceleration": dict(zip("xyz", (s.acc * 9.80665).tolist())), "linear_acceleration_covariance": [0.0] * 9}  # fmt: skip
-        ref = serialize_dynamic("sensor_msgs/msg/Imu", IMU_MESSAGE)["sensor_msgs/msg/Imu"](msg)
+        serialize = serialize_dynamic("sensor_msgs/msg/Imu", IMU_MESSAGE)["sensor_msgs/msg/Imu"]
+        # Every padding the frame id's length can need before the float64 body.
+        frame_ids = ("right_imu3", "", "a", "ab", "abc", "abcd", "abcde", "abcdef", "left_imu15")
+        ours = [encode_imu(t, frame_id, s.quat, np.deg2rad(s.gyro), s.acc * 9.80665) for frame_id in frame_ids]
+        ref = [bytes(serialize({"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": frame_id},
+                                "orientation": {"x": x, "y": y, "z": z, "w": w}, "orientation_covariance": [0.0] * 9,
+                                "angular_velocity": dict(zip("xyz", np.deg2rad(s.gyro).tolist())), "angular_velocity_covariance": [0.0] * 9,
+                                "linear_acceleration": dict(zip("xyz", (s.acc * 9.80665).tolist())),
+                                "linear_acceleration_covariance": [0.0] * 9}))
+               for frame_id in frame_ids]  # fmt: skip
     else:
         names, positions = ["a", "joint_bc", "d"], np.array([0.1, -0.2, 0.3])
         ours = encode_joint_state(t, names, positions)
         msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": ""}, "name": names,
                "position": positions.tolist(), "velocity": [], "effort": []}  # fmt: skip
         ref = serialize_dynamic("sensor_msgs/msg/JointState", JOINT_STATE_MESSAGE)["sensor_msgs/msg/JointState"](msg)
-    assert ours == bytes(ref)
+    assert ours == (ref if isinstance(ref, list) else bytes(ref))
 
 
 def test_fsglove_export_to_ros2(tmp_path, sim_right, frames_right, capsys):
