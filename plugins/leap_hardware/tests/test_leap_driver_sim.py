@@ -63,10 +63,16 @@ def test_startup_ramp_starts_at_the_measured_pose_then_tracks(sim):
         out.start()
         first = sim.goals[-1].goal_rad
         assert first == pytest.approx(math.pi + 0.4, abs=1e-3)  # the servo's own pose, not a jump to the command
+        def goals_of_5():
+            return np.array([g.goal_rad for g in list(sim.goals) if g.dxl_id == 5])
+
+        before = len(goals_of_5())
         for k in range(1, 61):
             clock.t = 0.01 * k
             out.command(FLAT)
-        goals = np.array([g.goal_rad for g in sim.goals if g.dxl_id == 5])
+        # The simulated bus parses on its own thread: on a busy machine it can still be a few packets behind.
+        assert wait_for(lambda: len(goals_of_5()) >= before + 60)
+        goals = goals_of_5()
         steps = np.abs(np.diff(goals))
         assert steps[1:41].max() <= 0.01 + 2e-3  # ramp: 1 rad/s at 100 Hz (plus one tick of rounding)
         assert goals[-1] == pytest.approx(math.pi, abs=2e-3)  # reached the flat hand
