@@ -94,10 +94,12 @@ def test_goals_outside_joint_limits_are_clamped_on_the_wire(sim):
     clock = FakeClock()
     with LeapHardwareOutput("leap_right", sim.port, clock=clock, ramp_velocity=100.0, max_velocity=100.0) as out:
         out.start()
+        before = len(sim.goals)
         for k, value in enumerate([10.0, -10.0, math.nan, 1e9, -math.inf] * 4, start=1):
             clock.t = 0.02 * k
             out.command({str(i): value for i in range(16)})
-        wire = np.array([[g.dxl_id, g.goal_rad] for g in sim.goals])
+        assert wait_for(lambda: len(sim.goals) >= before + 20 * 16)  # every goal parsed by the bus's thread
+        wire = np.array([[g.dxl_id, g.goal_rad] for g in list(sim.goals)])
         tol = 1.0 / ct.TICKS_PER_RAD
         for i in range(16):
             g = wire[wire[:, 0] == i, 1]
