@@ -47,7 +47,7 @@ class PadPairs:
         self._radius = model.geom_size[self._geoms, 0]
         self._normal = np.array([hand.config.finger(f).pad.normal for f in self.fingers])
         self._jac = np.zeros((2, 3, model.nv))
-        self._q: np.ndarray | None = None
+        self._q: bytes | None = None
         P = len(self.fingers)
         self.radius = self._radius
         self.gap = np.zeros(P)
@@ -60,9 +60,12 @@ class PadPairs:
     def update(self, configuration: mink.Configuration) -> None:
         """Recompute gaps and Jacobians unless ``configuration.q`` is the one last seen."""
         data = configuration.data
-        if self._q is not None and np.array_equal(self._q, data.qpos):
+        # Called by every task and limit of each IK iteration (~18 times a frame): a bytes
+        # comparison is the cheapest exact check.
+        q = data.qpos.tobytes()
+        if q == self._q:
             return
-        self._q = data.qpos.copy()
+        self._q = q
         axis = data.geom_xmat[self._geoms].reshape(-1, 3, 3)[:, :, 2] * self._half[:, None]
         center = data.geom_xpos[self._geoms]
         start, end = center - axis, center + axis
