@@ -228,22 +228,28 @@ def http_archive(archive: Path, tmp_path: Path):
         thread.join(10)
 
 
-def test_an_http_archive_is_read_by_the_workers_and_its_changes_are_seen(http_archive, tmp_path: Path, local_engine) -> None:
-    base, d = http_archive
+def _convert_remote_archive(base: str, take1: Path, out: Path, engine) -> None:
+    """A first batch over ``base``'s take0/take1 (``take1``: a local copy of its bytes): the glob,
+    a missing name, and every task converted by the workers straight from the store."""
     urls = [f"{base}/take0.mcap", f"{base}/take1.mcap"]
     assert expand_inputs([f"{base}/*.mcap"]) == urls
     with pytest.raises(InputError, match="nope.mcap: no such recording"):
         expand_inputs([f"{base}/nope.mcap"])
-    out = tmp_path / "out"
-    report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], local_engine)
+    report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
     assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"] and report.planned == 2
     m = _manifest(out)
     assert sorted(m["inputs"]) == urls
-    assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(d / "take1.mcap"))
+    assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(take1))
     assert {t["worker"]["pid"] for t in m["tasks"].values()} - {os.getpid()}  # the workers fetched them, not this process
     with open(out / "take1" / "take1_left.bvh") as f:
         assert Bvh(f.read()).nframes == 100
-    assert not (out / ".staging").exists()  # HTTP needs no staging by the driver
+    assert not (out / ".staging").exists()  # a remote store needs no staging by the driver
+
+
+def test_an_http_archive_is_read_by_the_workers_and_its_changes_are_seen(http_archive, tmp_path: Path, local_engine) -> None:
+    base, d = http_archive
+    out = tmp_path / "out"
+    _convert_remote_archive(base, d / "take1.mcap", out, local_engine)
     # A touched file (new Last-Modified, same bytes) is hashed again and found unchanged; new bytes are converted again.
     stat = (d / "take0.mcap").stat()
     os.utime(d / "take0.mcap", (stat.st_atime + 100, stat.st_mtime + 100))
@@ -287,22 +293,10 @@ def s3_archive(archive: Path, monkeypatch):
 
 def test_an_s3_archive_is_read_by_the_workers_and_its_changes_are_seen(s3_archive, archive: Path, tmp_path: Path) -> None:
     base, fs = s3_archive
-    urls = [f"{base}/take0.mcap", f"{base}/take1.mcap"]
-    assert expand_inputs([f"{base}/*.mcap"]) == urls
-    with pytest.raises(InputError, match="nope.mcap: no such recording"):
-        expand_inputs([f"{base}/nope.mcap"])
     out = tmp_path / "out"
     engine = LocalEngine(2)  # spawned after the endpoint is in the environment
     try:
-        report = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
-        assert sorted(report.done) == ["take0/left", "take0/right", "take1/left", "take1/right"] and report.planned == 2
-        m = _manifest(out)
-        assert sorted(m["inputs"]) == urls
-        assert m["tasks"]["take1/left"]["sha256"] == content_hash(str(archive / "take1.mcap"))
-        assert {t["worker"]["pid"] for t in m["tasks"].values()} - {os.getpid()}  # the workers fetched them
-        with open(out / "take1" / "take1_left.bvh") as f:
-            assert Bvh(f.read()).nframes == 100
-        assert not (out / ".staging").exists()
+        _convert_remote_archive(base, archive / "take1.mcap", out, engine)
         again = run_batch([f"{base}/*.mcap"], out, ["bvh"], [], engine)
         assert again.planned == 0 and again.done == [] and len(again.skipped) == 4
         # New bytes under the same key: a new ETag, converted again.
