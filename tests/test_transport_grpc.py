@@ -95,12 +95,15 @@ def test_slow_client_loses_frames_without_slowing_another(server):
     )
     call = GloveClient(channel).stream(max_batch=1)
     reported = []
+    slow = threading.Event()
+    slow.set()
 
     def read_slowly():
         try:
             for batch in call:
                 reported.append(batch.dropped_frames)
-                time.sleep(0.1)
+                if slow.is_set():
+                    time.sleep(0.1)
         except grpc.RpcError:
             pass  # cancelled at the end of the test
 
@@ -111,6 +114,12 @@ def test_slow_client_loses_frames_without_slowing_another(server):
         start_rate = time.monotonic()
         frames = _collect(fast, 2.5)
         elapsed = time.monotonic() - start_rate
+    # The batches the slow reader got so far may have waited in the transport since before the
+    # first drop (seen beside two busy processes): it now drains its backlog until the count reaches it.
+    slow.clear()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and not (reported and reported[-1] > 50):
+        time.sleep(0.05)
     call.cancel()
     t.join(2)
     seqs = [f.seq for f in frames]
