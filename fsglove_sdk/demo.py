@@ -78,6 +78,11 @@ LOSSLESS_CAPTURE_SLOWDOWN = 4.0
 capture further (a fresh-clone test run beside two busy processes missed 2×: 80 s for a 25-s
 performance, with seven of eight steps captured)."""
 
+def capture_limit_s(performance_s: float, live: bool) -> float:
+    """How long the calibration capture of a ``performance_s``-long simulated performance may take, s."""
+    return (CAPTURE_SLOWDOWN if live else LOSSLESS_CAPTURE_SLOWDOWN) * performance_s + PHASE_MARGIN_S
+
+
 AFTER_S = 120.0
 """Allowance for the steps without a deadline of their own: solve, tracker alignment, scoring, pictures."""
 
@@ -404,7 +409,7 @@ class _HandRun:
     def _calibrate(self, frames) -> tuple[CalibrationResult, list]:
         session = CalibrationSession()
         calib_frames = []
-        limit = (CAPTURE_SLOWDOWN if self.live else LOSSLESS_CAPTURE_SLOWDOWN) * self.calibration_s + PHASE_MARGIN_S
+        limit = capture_limit_s(self.calibration_s, self.live)
         deadline = time.monotonic() + limit
         shown = None
         progress = None
@@ -724,8 +729,8 @@ def run_demo(
         for i, hand in enumerate(sides)
     }
     # The backstop against a hang outside the phases: their deadlines added up, and the rest's allowance.
-    capture_slowdown, slowdown = (CAPTURE_SLOWDOWN, 1.0) if live else (LOSSLESS_CAPTURE_SLOWDOWN, LOSSLESS_SLOWDOWN)
-    limit_s = START_S + (capture_slowdown * CALIBRATION_BOUND_S + PHASE_MARGIN_S) + (slowdown * stream_s + PHASE_MARGIN_S) + AFTER_S
+    slowdown = 1.0 if live else LOSSLESS_SLOWDOWN
+    limit_s = START_S + capture_limit_s(CALIBRATION_BOUND_S, live) + (slowdown * stream_s + PHASE_MARGIN_S) + AFTER_S
     deadline = time.monotonic() + limit_s
     reports: dict[str, HandReport] = {}
     errors: list[str] = []
