@@ -70,9 +70,10 @@ ACQUIRE_GAIN = 0.5
 _DUP_HISTORY = 4
 """Device timestamps remembered per IMU for duplicate detection."""
 
-_OFFSET_RESET_NS = 1_000_000_000
-"""A clock-offset sample this far above the estimate means the device clock restarted."""
 
+
+_OFFSET_LEAK_DIV = 100
+"""The clock-offset estimate rises by 1/100 of the time elapsed: twice the 0.5 % rate error an IMU clock may have."""
 
 MAX_GAPS = 1000
 """Gap events kept (the oldest go first); ``gap_frames`` counts them all."""
@@ -253,7 +254,8 @@ class ImuSynchronizer:
         self._loose: list[Entry | None] = [None] * NUM_IMUS
         self._recent_dev: list[deque[int]] = [deque(maxlen=_DUP_HISTORY) for _ in range(NUM_IMUS)]
         self._offset: list[int | None] = [None] * NUM_IMUS
-        self._offset_leak = max(1, period // 100)
+        self._last_dev: list[int] = [0] * NUM_IMUS
+        self._last_host: list[int] = [0] * NUM_IMUS
         self._expected_set = frozenset(expected)
         # Every IMU expected: frames where all are fresh (nearly all of them) take a short path.
         self._all16 = len(expected) == NUM_IMUS
@@ -320,14 +322,24 @@ class ImuSynchronizer:
             self.duplicates += 1
             return
         host = entry[0]
-        # Clock offset: a running minimum of host - device follows the transport-latency floor;
-        # the upward leak (1 % of a period per sample) lets it follow clock drift.
+        # Clock offset: a running minimum of host - device follows the transport-latency floor.
+        # An upward leak of 1/_OFFSET_LEAK_DIV of the time elapsed on both clocks lets it follow
+        # clock drift; a backlog delivered at once after a reader stall elapses no host time, so
+        # its samples keep the offset the stream had. Device time stepping back further than any
+        # sample could still be placed is a device clock restart. A jump of the offset alone is
+        # not: after a stall the backlog's device times run on, and re-keying it on its receipt
+        # would present seconds-old samples as fresh.
         off = host - dev
         est = self._offset[k]
-        if est is None or off < est or off - est > _OFFSET_RESET_NS:
+        last_dev = self._last_dev[k]
+        elapsed = min(dev - last_dev, host - self._last_host[k])
+        self._last_dev[k] = dev
+        self._last_host[k] = host
+        if est is None or off < est or last_dev - dev > self._horizon:
             est = off
         else:
-            est += self._offset_leak
+            if elapsed > 0:
+                est += elapsed // _OFFSET_LEAK_DIV
             if est > off:
                 est = off
         self._offset[k] = est

@@ -276,6 +276,36 @@ def test_samples_delivered_after_a_stall_never_step_time_back():
     assert sync.late_dropped == NUM_IMUS * sync.gap_frames
 
 
+def test_a_stall_longer_than_a_second_keeps_every_sample_at_its_own_time():
+    """A busy host stalls the reader 1.5 s: the backlog's device times run on, so it is a
+    delivery delay, not a device clock restart. No sample may be presented as fresh in a
+    frame seconds after it was taken (each fresh sample lies within the slop of its frame)."""
+    sync = make_sync()
+    out = run(sync, stream(20))
+    stall_end = T0 + 170 * P
+    for now in range(T0 + 20 * P, stall_end, P):
+        out += sync.flush(now)
+    backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, 170) for k in range(NUM_IMUS)]
+    out += run(sync, backlog)
+    out += run(sync, stream(200)[170 * NUM_IMUS :])
+    fresh = [(f.frame_time_ns, f.samples[k]) for f in out for k in range(NUM_IMUS) if f.fresh[k]]
+    misplaced = [(t, s.seq) for t, s in fresh if abs(t - (T0 + s.seq * P)) > SLOP]
+    assert not misplaced, f"{len(misplaced)} samples in frames far from their time, first {misplaced[:3]}"
+    assert sync.late_dropped > 0 and sync.clock_offsets_ns()[0] == T0
+
+
+def test_a_device_clock_restart_is_followed():
+    """The glove's IMUs restart after 0.5 s (their clocks step back to 0): the offset follows at once."""
+    sync = make_sync()
+    out = run(sync, stream(50))
+    restarted = [ImuSample(k, (n - 50) * P + k * 1_234_567, T0 + n * P + k * 20_000, n, np.array([1.0, k, n, 0.0]))
+                 for n in range(50, 70) for k in range(NUM_IMUS)]  # fmt: skip
+    out += run(sync, restarted, end_ns=T0 + 71 * P)
+    assert len(out) == 70 and all(abs(f.frame_time_ns - (T0 + n * P)) < SLOP for n, f in enumerate(out))
+    assert all(f.fresh.all() for f in out) and sync.late_dropped == 0
+    assert sync.clock_offsets_ns()[0] == T0 + 50 * P
+
+
 def test_late_sample_is_counted_for_its_imu_and_its_frame_was_stale():
     sync = make_sync()
     samples = stream(10)
