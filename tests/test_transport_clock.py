@@ -1,11 +1,11 @@
-"""NTP offset estimation: robust selection and drift tracking against a known offset."""
+"""NTP offset estimation: robust selection and drift tracking against a known offset; its slewed application."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fsglove_sdk.transport.clock import ClockExchange, ClockOffsetEstimator, OneWayOffsetEstimator
+from fsglove_sdk.transport.clock import ClockExchange, ClockOffsetEstimator, OneWayOffsetEstimator, SlewedOffset
 
 
 def _exchange(rng, t_local, offset_ns, drift_ppm, jitter_ns):
@@ -89,3 +89,29 @@ def test_bad_parameters():
         ClockOffsetEstimator(window=0)
     with pytest.raises(ValueError, match="best_fraction"):
         ClockOffsetEstimator(best_fraction=0.0)
+
+
+def test_a_jump_of_the_estimate_is_slewed_and_never_sends_times_back():
+    """The estimate jumps 30 ms either way: mapped 10-ms frame times keep their order and
+    spacing within 2 %, and reach the new offset after 30 ms / 2 % = 1.5 s of stream."""
+    for jump in (-30_000_000, 30_000_000):
+        slew = SlewedOffset(max_slew=0.02)
+        remote = np.arange(0, 4_000_000_000, 10_000_000)
+        target = np.where(remote < 1_000_000_000, 5_000_000, 5_000_000 + jump)
+        mapped = np.array([t + slew.apply(int(o), int(t)) for t, o in zip(remote, target)])
+        steps = np.diff(mapped)
+        assert steps.min() >= 9_800_000 and steps.max() <= 10_200_000
+        assert mapped[0] == 5_000_000
+        settled = remote >= 1_000_000_000 + abs(jump) / 0.02 + 10_000_000
+        assert (mapped[settled] - remote[settled] == 5_000_000 + jump).all()
+
+
+def test_the_first_offset_and_a_restarted_remote_are_taken_at_once():
+    slew = SlewedOffset()
+    assert slew.apply(7_000_000, 1_000_000_000) == 7_000_000
+    assert slew.apply(9_000_000, 1_010_000_000) == 7_200_000
+    assert slew.apply(9_000_000, 500_000_000) == 9_000_000  # remote time went back: a new run
+    slew.reset()
+    assert slew.apply(-3, 600_000_000) == -3
+    with pytest.raises(ValueError, match="max_slew"):
+        SlewedOffset(max_slew=1.0)

@@ -173,6 +173,27 @@ def test_clock_offset_within_1ms_of_injected_offset_under_jitter():
     assert abs(last.clock_offset_ns - (123_000 - offset)) < 1_000_000
 
 
+def test_a_jump_of_the_clock_estimate_never_sends_frame_times_back():
+    """Exchanges delayed on a busy host move the offset estimate back by 30 ms at once: the frames
+    the client hands on keep strictly increasing times, and their offset follows the estimate."""
+    srv = GloveServer(TickingSource(), "127.0.0.1:0").start()
+    try:
+        with GrpcGloveSource(f"127.0.0.1:{srv.port}") as src:
+            frames = _collect(src, 1.0)
+            before = src.clock.offset_at(time.monotonic_ns())
+            # Low-delay exchanges 30 ms off outweigh every real one in the estimator's fit.
+            for _ in range(200):
+                t = time.monotonic_ns()
+                src.clock.add(t, t + 30_000_000, t + 30_000_000, t + 1)
+            assert before - src.clock.offset_at(time.monotonic_ns()) > 25_000_000
+            frames += _collect(src, 2.5)
+    finally:
+        srv.stop()
+    times = [f.frame_time_ns for f in frames]
+    assert len(times) > 100 and all(b > a for a, b in zip(times, times[1:])), "frame times must increase strictly"
+    assert before - src.shift.applied_ns > 25_000_000
+
+
 def test_server_restart_is_reconnected_and_reported_as_a_gap():
     srv = GloveServer(TickingSource(), "127.0.0.1:0").start()
     port = srv.port

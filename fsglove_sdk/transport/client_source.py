@@ -5,8 +5,9 @@ exchanges, subscribes, and reconnects with exponential backoff whenever the
 server or the network goes away. A control thread keeps probing the clock and
 polling health. Every frame's host times (frame time, sample receive times)
 are moved from the server's clock onto this process's ``time.monotonic_ns``
-clock with the current offset estimate, and ``clock_offset_ns`` becomes the
-IMU-device → local offset; device times are left as the IMU stamped them.
+clock with the current offset estimate, slewed (at most 2 % of the time elapsed)
+so that a new estimate never sends frame times back, and ``clock_offset_ns`` becomes
+the IMU-device → local offset; device times are left as the IMU stamped them.
 
 Sequence jumps, reconnects and server restarts are recorded as ``StreamGap``s.
 
@@ -44,7 +45,7 @@ from fsglove_sdk.frame_queue import FrameQueue
 from fsglove_sdk.plugin_api import Source
 from fsglove_sdk.transport._gen.fsglove.v1 import glove_pb2 as pb
 from fsglove_sdk.transport.client import GloveClient, RemoteInfo, make_channel
-from fsglove_sdk.transport.clock import ClockOffsetEstimator
+from fsglove_sdk.transport.clock import ClockOffsetEstimator, SlewedOffset
 from fsglove_sdk.transport.convert import PB_TO_HAND, MessageError, frame_from_message
 
 log = logging.getLogger(__name__)
@@ -231,6 +232,8 @@ class GrpcGloveSource(Source):
         self.sample_latency = LatencyStats()
         """Local receive time minus the earliest fresh sample's server receive time (mapped)."""
         self.clock = ClockOffsetEstimator()
+        self.shift = SlewedOffset()
+        """The server → local offset applied to frames: ``clock``'s estimate, slewed so frame times never step back."""
         self.remote_info: RemoteInfo | None = None
         self._health = [ImuHealth(imu=k) for k in range(NUM_IMUS)]
         self._queue: FrameQueue[GloveFrame] = FrameQueue(queue_frames, idle_timeout_s, f"grpc://{target}")
@@ -355,6 +358,7 @@ class GrpcGloveSource(Source):
                     self._identity = identity
                 if info.session_id != self._session:
                     self.clock = ClockOffsetEstimator()
+                    self.shift.reset()
                     self._session = info.session_id
                 self.remote_info = info
                 for _ in range(self._clock_burst):
@@ -452,7 +456,8 @@ class GrpcGloveSource(Source):
         if batch.dropped_frames > sub_dropped:
             c.server_dropped += batch.dropped_frames - sub_dropped
             sub_dropped = batch.dropped_frames
-        shift = self.clock.offset_at(t_recv)
+        target = self.clock.offset_at(t_recv)
+        shift = self.shift.apply(target, batch.frames[0].frame_time_ns) if batch.frames else target
         glove_id = batch.glove_id or info.glove_id or "glove"
         hand = PB_TO_HAND.get(batch.hand) or info.hand or HandSide.RIGHT
         if self._identity is None:

@@ -11,6 +11,10 @@ and fits ``offset(t) = a + b (t - t_ref)`` through them with the Theil–Sen
 estimator (median of pairwise slopes, median intercept), which tracks drift
 and shrugs off the occasional bad point. With too short a time span it uses
 the median offset and no drift.
+
+``SlewedOffset`` applies such an estimate to a stream of remote times: a new
+exchange can move the estimate by milliseconds at once (a busy host delays the
+exchanges), and stepping the stream by that much would send its times back.
 """
 
 from __future__ import annotations
@@ -130,6 +134,50 @@ class ClockOffsetEstimator:
         else:
             self._b = 0.0
         self._a = float(np.median(off - self._b * dt))
+
+
+DEFAULT_MAX_SLEW = 0.02
+"""Most the applied offset moves per unit of remote time elapsed: a 10-ms frame spacing shrinks to no less than 9.8 ms."""
+
+
+class SlewedOffset:
+    """An offset applied to increasing remote times without ever sending them back.
+
+    The first target is applied at once; after that the applied offset moves toward
+    each new target by at most ``max_slew`` times the remote time elapsed since the
+    previous call, so mapped times keep their order and spacing to within ``max_slew``.
+    Remote time stepping back (the remote restarted) starts over.
+
+    Args:
+        max_slew: Largest change of the applied offset per ns of remote time, in (0, 1).
+    """
+
+    def __init__(self, max_slew: float = DEFAULT_MAX_SLEW) -> None:
+        if not 0.0 < max_slew < 1.0:
+            raise ValueError(f"max_slew must be in (0, 1), got {max_slew}")
+        self._max_slew = max_slew
+        self._remote: int | None = None
+        self._applied = 0
+
+    @property
+    def applied_ns(self) -> int:
+        """The offset last applied, ns."""
+        return self._applied
+
+    def reset(self) -> None:
+        """Take the next target at once (after a reconnect: the stream has a gap anyway)."""
+        self._remote = None
+
+    def apply(self, target_ns: int, remote_ns: int) -> int:
+        """The offset to add to remote time ``remote_ns`` (ns), moving toward ``target_ns``."""
+        last = self._remote
+        if last is None or remote_ns < last:
+            self._applied = int(target_ns)
+        else:
+            budget = int((remote_ns - last) * self._max_slew)
+            self._applied += max(-budget, min(budget, int(target_ns) - self._applied))
+        self._remote = remote_ns
+        return self._applied
 
 
 class OneWayOffsetEstimator:
