@@ -369,6 +369,12 @@ def dorsal_angular_speed(frames: Iterable[GloveFrame]) -> tuple[np.ndarray, np.n
     return np.asarray(times, dtype=np.int64), np.asarray(speeds, dtype=float)
 
 
+def _within_short_gaps(times: np.ndarray, at: np.ndarray, max_gap: float) -> np.ndarray:
+    """Whether each of ``at`` (inside ``times``' span) lies between samples at most ``max_gap`` apart."""
+    i = np.clip(np.searchsorted(times, at), 1, len(times) - 1)
+    return times[i] - times[i - 1] <= max_gap
+
+
 @dataclass(frozen=True)
 class OffsetEstimate:
     """Result of ``estimate_time_offset``.
@@ -398,13 +404,17 @@ def estimate_time_offset(
     center_ns: int = 0,
     step_ns: int = 1_000_000,
     min_separation_ns: int = 40_000_000,
+    max_gap_ns: int = 50_000_000,
 ) -> OffsetEstimate:
     """Tracker→glove time offset by cross-correlating angular-speed signals.
 
     Both signals are resampled on a ``step_ns`` grid of glove time; for each candidate
     offset in ``center_ns ± max_offset_ns`` the tracker signal is read at
     ``t − offset`` and correlated (Pearson) with the glove's over their overlap. The
-    best integer step is refined by a parabola through its neighbours.
+    best integer step is refined by a parabola through its neighbours. Where either
+    signal has a gap longer than ``max_gap_ns`` (a stall whose samples were dropped)
+    the grid is left out rather than interpolated across: a straight line over a
+    gap is a motion that never happened, and it pulls the peak off the true offset.
 
     Args:
         glove_times_ns: ``(N,)`` increasing glove-clock times, ns; glove_speed ``(N,)`` rad/s.
@@ -413,6 +423,7 @@ def estimate_time_offset(
         center_ns: Centre of the search (a prior offset), ns.
         step_ns: Grid step, ns.
         min_separation_ns: How far another peak must lie to count as ``runner_up``.
+        max_gap_ns: Longest gap between samples of one signal that is interpolated across, ns.
 
     Raises:
         ValueError: When the signals overlap for less than one second at every offset.
@@ -426,7 +437,9 @@ def estimate_time_offset(
                          f"tracker {len(tt)}/{len(ts)}")  # fmt: skip
     origin = int(gt[0])
     grid = np.arange(0, int(gt[-1]) - origin, step_ns, dtype=np.int64)
-    glove = np.interp(grid.astype(float), (gt - origin).astype(float), gs)
+    g_rel = (gt - origin).astype(float)
+    glove = np.interp(grid.astype(float), g_rel, gs)
+    glove_ok = _within_short_gaps(g_rel, grid.astype(float), max_gap_ns)
     lags = np.arange(-(max_offset_ns // step_ns), max_offset_ns // step_ns + 1, dtype=np.int64)
     candidates = int(center_ns) + lags * step_ns
     scores = np.full(len(lags), -np.inf)
@@ -435,7 +448,8 @@ def estimate_time_offset(
     t_rel = (tt - origin).astype(float)
     for k, offset in enumerate(candidates):
         at = grid - offset
-        inside = (at >= t_rel[0]) & (at <= t_rel[-1])
+        inside = (at >= t_rel[0]) & (at <= t_rel[-1]) & glove_ok
+        inside[inside] = _within_short_gaps(t_rel, at[inside].astype(float), max_gap_ns)
         n = int(np.count_nonzero(inside))
         if n < min_overlap:
             continue

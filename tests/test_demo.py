@@ -49,8 +49,9 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     robot = s["leap_robot"]
     assert robot["pinch_success"] >= 0.8 and robot["false_close"] <= 0.1, robot
     assert s["wrist_error_median_mm"] < 5.0, s
-    # The tracker offset is found with confidence, and the client's clock estimate is near the truth (0).
-    assert s["tracker_offset_confidence"] > 0.8, s
+    # The tracker offset is found with confidence and near the truth (0: the tracker stamps the true
+    # instant on the host's clock, as the glove's frame times are), and so is the client's clock estimate.
+    assert s["tracker_offset_confidence"] > 0.8 and abs(s["tracker_offset_ms"]) < 10.0, s
     assert s["clock_offset_error_ms"] < 5.0, s
 
 

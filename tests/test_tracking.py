@@ -128,6 +128,20 @@ def test_offset_estimator_recovers_injected_offset(injected_ms):
     assert est.correlation > 0.9 and est.confidence > 0.3 and est.overlap_s > 10.0
 
 
+def test_offset_estimator_leaves_out_stalls_instead_of_bridging_them():
+    """A busy host stalls the stream four times for 1-3 s (those glove samples were dropped as late):
+    the offset is found as without the stalls, not pulled by straight lines drawn across them."""
+    frames, poses = _simulated_signals(round(15.0 * 1e6), duration_s=20.0)
+    stalls = [(2.0, 4.5), (6.0, 7.0), (9.3, 12.0), (14.0, 15.5)]
+    t0 = frames[0].frame_time_ns
+    kept = [f for f in frames if not any(a <= (f.frame_time_ns - t0) / 1e9 < b for a, b in stalls)]
+    gt, gs = dorsal_angular_speed(kept)
+    tt, ts = tracker_angular_speed(poses, clock="tracker")
+    est = estimate_time_offset(gt, gs, tt, ts, max_offset_ns=200_000_000)
+    assert abs(est.offset_ns / 1e6 - 15.0) < 2.0 and est.correlation > 0.9, est
+    assert est.overlap_s < (gt[-1] - gt[0]) / 1e9 - 7.0  # the 7.7 s of stalls are not part of it
+
+
 def test_offset_estimator_reports_no_confidence_without_motion():
     t = np.arange(0, 3000) * 1_000_000
     still = np.random.default_rng(0).normal(0.0, 0.01, len(t))
