@@ -176,6 +176,43 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     assert source.frames_dropped == 0
 
 
+def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
+    """The reader thread is held up for 1.5 s (here: its lock held, as a long GIL hold or a starved
+    thread would): the 150 ticks that wait in the 16 ports come out as complete frames at their own
+    times, not as frames closed after the first chunk of a few ports with the rest dropped late."""
+    n_ticks = 400
+    imus = list(range(NUM_IMUS))
+    bases = {k: 1000 + 3 * k for k in imus}
+    ptys = [PtyPair() for _ in range(NUM_IMUS)]
+    try:
+        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
+        assert wait_for(lambda: all(h.connected for h in source.health()))
+        writer = TickWriter(ptys, imus, bases, n_ticks)
+        frames = []
+        consumer = threading.Thread(target=lambda: frames.extend(source.frames()), daemon=True)
+        consumer.start()
+        writer.start()
+        assert wait_for(lambda: len(frames) > 100, 20.0)
+        with source.reader._lock:
+            time.sleep(1.5)
+        writer.join()
+        time.sleep(0.5)
+        source.close()
+        consumer.join(10)
+    finally:
+        source.close()
+        for p in ptys:
+            p.close()
+    ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
+             for f in frames if f.fresh.any()]  # fmt: skip
+    complete = [t for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()]
+    sync = source.sync
+    assert len(complete) >= n_ticks - WARMUP_TICKS - 10, (len(complete), sync.counters())
+    assert sync.late_dropped <= 2 * NUM_IMUS, sync.counters()
+    times = [f.frame_time_ns for f in frames]
+    assert all(b > a for a, b in zip(times, times[1:]))
+
+
 def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):
     link = str(tmp_path / "ttyIMU5")
     pty = PtyPair()

@@ -42,8 +42,9 @@ from fsglove_sdk.protocol.hi229 import IMUSOL_TIME_QUAT, Hi229Decoder
 RATE_WINDOW_NS = 1_000_000_000
 """Sliding window for the per-IMU rate estimate, ns."""
 
-READ_CHUNK = 4096
-"""Most bytes taken from a port per read."""
+READ_CHUNK = 1024
+"""Most bytes taken from a port per read: 12 frames, so a backlog is read round the ports in steps of
+~120 ms, well inside the synchronizer's horizon, and every IMU's part of a frame is in before it closes."""
 
 ItemCallback = Callable[[int, int, int, int, bytes], None]
 """``on_item(imu, device_time_ns, host_time_ns, seq, item)`` with a raw 76-byte IMUSOL item."""
@@ -270,28 +271,39 @@ class SerialGloveReader:
                     until = next_wake
                 # Wake strictly after the deadline: flush() emits only frames whose deadline has passed.
                 ready = poller.poll(max(0.0, (until - now) / 1e9 + 1e-6))
-                now = clock()
                 with lock:
-                    for fd, _ in ready:
-                        port = by_fd.get(fd)
-                        if port is None:
-                            continue
-                        try:
-                            data = read(fd, READ_CHUNK)
-                        except BlockingIOError:
-                            continue
-                        except OSError as exc:
-                            if exc.errno == errno.EINTR:
+                    # A full chunk means a backlog (this thread was held up): every port is then read
+                    # in turn, a chunk each, until all are drained, and only then flushed, so the
+                    # backlog comes out as complete frames at their own times rather than closed
+                    # after the first chunk of a few ports, the rest of it late.
+                    while ready:
+                        backlog = False
+                        for fd, _ in ready:
+                            port = by_fd.get(fd)
+                            if port is None:
                                 continue
-                            self._fail(port, f"read failed on {port.config.url}: {exc}", poller, by_fd, now)
-                            next_retry = min(next_retry, port.retry_at)
-                            continue
-                        if not data:
-                            self._fail(port, f"read failed on {port.config.url}: device returned no data (disconnected)",
-                                       poller, by_fd, now)  # fmt: skip
-                            next_retry = min(next_retry, port.retry_at)
-                            continue
-                        self._feed(port, data, now)
+                            try:
+                                data = read(fd, READ_CHUNK)
+                            except BlockingIOError:
+                                continue
+                            except OSError as exc:
+                                if exc.errno == errno.EINTR:
+                                    continue
+                                self._fail(port, f"read failed on {port.config.url}: {exc}", poller, by_fd, clock())
+                                next_retry = min(next_retry, port.retry_at)
+                                continue
+                            # Receipt time is taken after the read: a sample must never be stamped
+                            # before it arrived (a thread held up between poll and read would do that).
+                            now = clock()
+                            if not data:
+                                self._fail(port, f"read failed on {port.config.url}: device returned no data (disconnected)",
+                                           poller, by_fd, now)  # fmt: skip
+                                next_retry = min(next_retry, port.retry_at)
+                                continue
+                            self._feed(port, data, now)
+                            backlog = backlog or len(data) == READ_CHUNK
+                        ready = poller.poll(0) if backlog else ()
+                    now = clock()
                     if self.on_wake is not None:
                         next_wake = self.on_wake(now)
         finally:
