@@ -49,6 +49,18 @@ def sample_n(frame, k: int) -> int:
     return int(frame.samples[k].quat[2])
 
 
+def run_through_stall(sync: ImuSynchronizer, stall_until: int, end: int) -> list:
+    """Frames 0-19, then the reader stalls until frame ``stall_until``'s time while the server keeps
+    flushing (the slots become a gap), delivers the backlog at once, and streams on to ``end``."""
+    out = run(sync, stream(20))
+    stall_end = T0 + stall_until * P
+    for now in range(T0 + 20 * P, stall_end, P):
+        out += sync.flush(now)
+    backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, stall_until) for k in range(NUM_IMUS)]
+    out += run(sync, backlog)
+    return out + run(sync, stream(end)[stall_until * NUM_IMUS :])
+
+
 def test_perfect_streams_give_one_full_frame_per_period():
     sync = make_sync()
     frames = run(sync, stream(50))
@@ -256,14 +268,7 @@ def test_all_imus_silent_is_a_gap_not_frames_then_resumes():
 def test_samples_delivered_after_a_stall_never_step_time_back():
     """A reader stalls 300 ms, then delivers its backlog: no frame time repeats or reverses."""
     sync = make_sync()
-    out = run(sync, stream(20))
-    stall_end = T0 + 50 * P
-    # The server keeps flushing during the stall: every slot is skipped as a gap.
-    for now in range(T0 + 20 * P, stall_end, P):
-        out += sync.flush(now)
-    backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, 50) for k in range(NUM_IMUS)]
-    out += run(sync, backlog)
-    out += run(sync, stream(60)[50 * NUM_IMUS :])
+    out = run_through_stall(sync, 50, 60)
     times = [f.frame_time_ns for f in out]
     assert all(b > a for a, b in zip(times, times[1:])), "frame times must increase strictly"
     seqs = [f.seq for f in out]
@@ -281,13 +286,7 @@ def test_a_stall_longer_than_a_second_keeps_every_sample_at_its_own_time():
     delivery delay, not a device clock restart. No sample may be presented as fresh in a
     frame seconds after it was taken (each fresh sample lies within the slop of its frame)."""
     sync = make_sync()
-    out = run(sync, stream(20))
-    stall_end = T0 + 170 * P
-    for now in range(T0 + 20 * P, stall_end, P):
-        out += sync.flush(now)
-    backlog = [sample(k, n, host=stall_end + n * 1000 + k) for n in range(20, 170) for k in range(NUM_IMUS)]
-    out += run(sync, backlog)
-    out += run(sync, stream(200)[170 * NUM_IMUS :])
+    out = run_through_stall(sync, 170, 200)
     fresh = [(f.frame_time_ns, f.samples[k]) for f in out for k in range(NUM_IMUS) if f.fresh[k]]
     misplaced = [(t, s.seq) for t, s in fresh if abs(t - (T0 + s.seq * P)) > SLOP]
     assert not misplaced, f"{len(misplaced)} samples in frames far from their time, first {misplaced[:3]}"

@@ -186,7 +186,7 @@ def test_a_jump_of_the_clock_estimate_never_sends_frame_times_back():
                 t = time.monotonic_ns()
                 src.clock.add(t, t + 30_000_000, t + 30_000_000, t + 1)
             assert before - src.clock.offset_at(time.monotonic_ns()) > 25_000_000
-            frames += _collect(src, 2.5)
+            frames += _collect(src, 4.0)  # 30 ms at 2 % needs 1.5 s of stream; a busy host may stall some of it
     finally:
         srv.stop()
     times = [f.frame_time_ns for f in frames]
