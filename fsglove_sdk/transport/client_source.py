@@ -56,11 +56,12 @@ _FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, gr
 """Refusals that retrying cannot fix."""
 
 
-DEFAULT_WINDOW = 3
-"""Frames in flight or queued at most (30 ms at 100 Hz): what a slow consumer's newest frame can lag by, in frames.
+DEFAULT_WINDOW = 4
+"""Frames in flight or queued at most (40 ms at 100 Hz): what a slow consumer's newest frame can lag by, in frames.
 
-Three frames in flight sustain 100 Hz over a link with up to ~30 ms round trip; raise it (``window=``) for a
-slower link or a recorder that must not lose frames."""
+Credit goes back two frames at a time, so four frames in flight sustain 100 Hz over a link with up to ~20 ms
+round trip, with one credit message per two frames (each one costs the glove server a gRPC receive and a
+thread wake-up); raise it (``window=``) for a slower link or a recorder that must not lose frames."""
 
 DEFAULT_IDLE_S = 10.0
 """Silence after which ``frames()`` gives up, s."""
