@@ -17,7 +17,7 @@ from fsglove_sdk.driver.config import GloveConfig, PortConfig, SyncConfig
 from fsglove_sdk.driver.serial_reader import SerialGloveReader
 from fsglove_sdk.driver.source import SerialGloveSource
 from fsglove_sdk.protocol.hi229 import encode_imusol
-from fsglove_sdk.sim.pty_writer import encode_chunk, start_writer
+from fsglove_sdk.sim.pty_writer import REPORT, encode_chunk, start_writer
 
 sys.path.insert(0, str(Path(__file__).parent))
 from ptys import PtyPair, point_link  # noqa: E402
@@ -80,9 +80,13 @@ class TickWriter:
         self._proc.stdin.write(self._chunk)
         self._proc.stdin.close()
 
-    def join(self) -> None:
-        self._proc.stdout.read()  # the tick reports, until the last tick is written
+    def join(self) -> np.ndarray:
+        """Wait for the last tick; the lateness of each tick's writes against the writer's schedule, ns."""
+        reports = self._proc.stdout.read()  # the tick reports, until the last tick is written
         self._proc.wait(30)
+        ticks = np.array(list(REPORT.iter_unpack(reports[: len(reports) // REPORT.size * REPORT.size])), dtype=np.int64)
+        scheduled = ticks[:, 0] * PERIOD_MS * 1_000_000
+        return ticks[:, 1] - scheduled - np.min(ticks[:, 1] - scheduled)
 
 
 def test_source_over_16_ptys_flags_exactly_the_lost_samples():
@@ -195,7 +199,7 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         assert wait_for(lambda: len(frames) > 100, 20.0)
         with source.reader._lock:
             time.sleep(1.5)
-        writer.join()
+        writer_late = writer.join()
         time.sleep(0.5)
         source.close()
         consumer.join(10)
@@ -207,8 +211,11 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
              for f in frames if f.fresh.any()]  # fmt: skip
     complete = [t for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()]
     sync = source.sync
-    assert len(complete) >= n_ticks - WARMUP_TICKS - 10, (len(complete), sync.counters())
-    assert sync.late_dropped <= 2 * NUM_IMUS, sync.counters()
+    # The device side can be held up too on a busy machine: ticks it wrote later than any frame
+    # waits (slop + latency) may be late however the reader behaves; none is lost to the reader's hold.
+    written_late = int(np.count_nonzero(writer_late > sync.wait_ns))
+    assert len(complete) >= n_ticks - WARMUP_TICKS - 10 - written_late, (len(complete), written_late, sync.counters())
+    assert sync.late_dropped <= NUM_IMUS * (2 + written_late), (written_late, sync.counters())
     times = [f.frame_time_ns for f in frames]
     assert all(b > a for a, b in zip(times, times[1:]))
 

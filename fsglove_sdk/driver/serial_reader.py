@@ -275,7 +275,11 @@ class SerialGloveReader:
                     # A full chunk means a backlog (this thread was held up): every port is then read
                     # in turn, a chunk each, until all are drained, and only then flushed, so the
                     # backlog comes out as complete frames at their own times rather than closed
-                    # after the first chunk of a few ports, the rest of it late.
+                    # after the first chunk of a few ports, the rest of it late. The ports are polled
+                    # again once the lock is held: the ones that became ready while this thread waited
+                    # for it are in the first round too, so no port runs a chunk ahead of another.
+                    if ready:
+                        ready = poller.poll(0)
                     while ready:
                         backlog = False
                         for fd, _ in ready:
