@@ -308,3 +308,29 @@ def test_viewer_serves_its_page_and_draws_the_stream(scene, tmp_path):
         assert app.last_error == "source went silent: grpc://pi:50051: no frame for 10 s"
     finally:
         app.stop()
+
+
+def test_viser_start_is_tried_again_when_a_process_exits_during_its_process_walk(monkeypatch):
+    """viser's start walks every process (is a `yarn start` dev client running?) and raises
+    psutil.NoSuchProcess when one exits meanwhile, as on a busy machine: the viewer tries again."""
+    viser = pytest.importorskip("viser")
+    import psutil
+    import viser._client_autobuild as autobuild
+
+    from fsglove_sdk.viewer.app import _start_viser, free_port
+
+    real = autobuild._check_viser_yarn_running
+    calls = []
+
+    def exits_once():
+        calls.append(1)
+        if len(calls) == 1:
+            raise psutil.NoSuchProcess(12345)
+        return real()
+
+    monkeypatch.setattr(autobuild, "_check_viser_yarn_running", exits_once)
+    server = _start_viser(viser, "127.0.0.1", free_port("127.0.0.1"))
+    try:
+        assert len(calls) == 2
+    finally:
+        server.stop()

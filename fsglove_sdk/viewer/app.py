@@ -27,6 +27,24 @@ from fsglove_sdk.viewer.health import health_markdown, health_rows
 from fsglove_sdk.viewer.state import ViewerMode, ViewerState
 
 
+def _start_viser(viser, host: str, port: int, tries: int = 3):
+    """``viser.ViserServer`` on ``host:port`` (it takes the next port up when one is taken).
+
+    Its start walks every process on the machine to see whether a ``yarn start`` dev client
+    runs, and fails when one of them exits during the walk (``psutil.NoSuchProcess``, which
+    viser does not catch): a busy machine starts and ends processes all the time, so that is
+    tried again.
+    """
+    import psutil
+
+    for _ in range(tries - 1):
+        try:
+            return viser.ViserServer(host=host, port=port, verbose=False)
+        except psutil.NoSuchProcess:
+            continue
+    return viser.ViserServer(host=host, port=port, verbose=False)
+
+
 def free_port(host: str) -> int:
     """A TCP port on ``host`` that nothing listens on right now."""
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
@@ -155,8 +173,7 @@ class ViewerApp:
 
         from fsglove_sdk.viewer.scene import ViewerScene
 
-        # viser takes the next port up when one is taken; port 0 means any free one.
-        self._server = viser.ViserServer(host=self.host, port=self.port or free_port(self.host), verbose=False)
+        self._server = _start_viser(viser, self.host, self.port or free_port(self.host))
         hand = self.state.profile.hand if self.state.profile is not None else None
         if hand is None:
             hand = self._first_frame_hand()
