@@ -70,8 +70,6 @@ ACQUIRE_GAIN = 0.5
 _DUP_HISTORY = 4
 """Device timestamps remembered per IMU for duplicate detection."""
 
-
-
 _OFFSET_LEAK_DIV = 100
 """The clock-offset estimate rises by 1/100 of the time elapsed: twice the 0.5 % rate error an IMU clock may have."""
 

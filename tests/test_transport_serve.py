@@ -151,7 +151,12 @@ def test_two_simulated_gloves_at_100hz_delivered_in_order_and_identical():
         # Flow control drops what a client did not take in time; every dropped frame is a reported gap.
         missing = sum(g.missing for g in clients[i].gaps if g.after_seq >= seqs[0] and g.next_seq <= seqs[-1])
         assert len(frames) + missing == span, f"glove {i}: {len(frames)} delivered + {missing} reported != {span}"
-        assert span >= 0.95 * 100 * duration
+        # 100 Hz on the glove's own clock: one grid slot per 10 ms of frame time. How far the newest
+        # frame lags the wall clock is up to the machine's load (a held-up reader delivers its
+        # backlog in full), so the span only has to show that the stream kept going.
+        elapsed_s = (frames[-1].frame_time_ns - frames[0].frame_time_ns) / 1e9
+        assert abs(span - 1 - 100 * elapsed_s) <= 2, (span, elapsed_s)
+        assert span >= 0.5 * 100 * duration
         rec = servers[i][1].seen
         for f in frames[::25]:
             ref = rec[f.seq]
