@@ -115,3 +115,24 @@ def test_the_first_offset_and_a_restarted_remote_are_taken_at_once():
     assert slew.apply(-3, 600_000_000) == -3
     with pytest.raises(ValueError, match="max_slew"):
         SlewedOffset(max_slew=1.0)
+
+
+def test_the_connect_burst_does_not_fake_a_drift():
+    """A session as the gRPC client runs it: a burst of 8 exchanges 6 ms apart at connect, then one a
+    second, on a busy host (a fifth of the legs delayed up to 40 ms). Pairs of burst exchanges, ms
+    apart, once made drifts of thousands of ppm and offsets 50 ms off; after the burst the offset
+    stays within 6 ms of the truth in every one of 100 sessions."""
+    worst = 0.0
+    for seed in range(100):
+        rng = np.random.default_rng(seed)
+        est = ClockOffsetEstimator()
+        t0 = 1_000_000_000
+        starts = [t0 + i * 6_000_000 for i in range(8)] + [t0 + (i + 1) * 1_000_000_000 for i in range(35)]
+        for n, t1 in enumerate(starts):
+            out, back = (rng.exponential(300_000) + (rng.random() < 0.2) * rng.uniform(0, 40e6) for _ in range(2))
+            t2 = int(t1 + out)
+            est.add(t1, t2, t2 + 50_000, int(t2 + 50_000 + back))
+            if n >= 8:
+                worst = max(worst, abs(est.offset_at(int(t2 + 50_000 + back))))
+        assert abs(est.drift_ppm) <= 1000
+    assert worst < 6_000_000, worst

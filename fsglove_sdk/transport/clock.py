@@ -45,6 +45,10 @@ class ClockExchange:
         return (self.t4 - self.t1) - (self.t3 - self.t2)
 
 
+MAX_DRIFT = 1e-3
+"""Largest drift the fit reports (1000 ppm): quartz clocks run within 100 ppm, an NTP-slewed one within 500."""
+
+
 class ClockOffsetEstimator:
     """Robust offset and drift of the remote clock as seen from the local one.
 
@@ -127,10 +131,14 @@ class ClockOffsetEstimator:
         self._t_ref = int(np.median(t))
         dt = t - self._t_ref
         if n >= 3 and dt.max() - dt.min() >= self._min_span:
+            # Only pairs far apart in time carry a slope: two exchanges of the connect burst, ms
+            # apart, turn 0.1 ms of noise into thousands of ppm, and when they are most of the
+            # selected ones they decide the median (seen: -5073 ppm, 50 ms off 8 s later).
             i, j = np.triu_indices(n, k=1)
-            keep = dt[j] != dt[i]
+            keep = np.abs(dt[j] - dt[i]) >= self._min_span / 4
             slopes = (off[j] - off[i])[keep] / (dt[j] - dt[i])[keep]
-            self._b = float(np.median(slopes)) if slopes.size else 0.0
+            drift = float(np.median(slopes)) if slopes.size else 0.0
+            self._b = max(-MAX_DRIFT, min(MAX_DRIFT, drift))
         else:
             self._b = 0.0
         self._a = float(np.median(off - self._b * dt))
