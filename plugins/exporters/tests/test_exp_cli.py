@@ -67,7 +67,10 @@ def test_export_needs_a_profile_and_names_bad_input(tmp_path, sim_right, capsys)
 def _start_recording(out, *extra):
     cmd = [sys.executable, "-m", "fsglove_sdk.cli.main", "record", "--source", "sim:right,seed=2,duration=20",
            "--chunk-seconds", "0.2", *extra, str(out)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # SIGINT as a terminal delivers it: a runner that started the suite in the background (SIGINT
+    # ignored, inherited) would otherwise hand the recorder an ignored Ctrl-C.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.monotonic() + 30
     while not (out.exists() and out.stat().st_size > 20_000):
         assert proc.poll() is None, proc.communicate()
@@ -101,9 +104,12 @@ def test_ctrl_c_finishes_the_file(tmp_path, sim_right):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
+    assert b"stopping" in err, err
     recording = Recording(out, strict=True)
     frames = list(recording.glove_frames())
     assert recording.glove_frame_count() == len(frames) > 50
+    # Stopped by the signal, not by the end of the 20-s source.
+    assert (frames[-1].frame_time_ns - frames[0].frame_time_ns) / 1e9 < 10.0
     assert set(recording.profiles()) == {sim_right.profile.hand}
     assert "sim:right" in recording.metadata()["fsglove.recording"]["sources"]
     with open_source(f"replay:{out},speed=max") as source:
