@@ -197,6 +197,9 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         consumer.start()
         writer.start()
         assert wait_for(lambda: len(frames) > 100, 20.0)
+        # A reader that starts after the writer (a busy machine) finds a backlog before the clock
+        # offset is known, and loses it late; that start-up is not what this test holds up.
+        late_before, frames_before = source.sync.late_dropped, len(frames)
         with source.reader._lock:
             time.sleep(1.5)
         writer_late = writer.join()
@@ -208,14 +211,16 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         for p in ptys:
             p.close()
     ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
-             for f in frames if f.fresh.any()]  # fmt: skip
+             for f in frames]  # fmt: skip
     complete = [t for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()]
+    held_from = max(max(t) for t in ticks[:frames_before] if t)  # the last tick out before the hold
     sync = source.sync
     # The device side can be held up too on a busy machine: ticks it wrote later than any frame
     # waits (slop + latency) may be late however the reader behaves; none is lost to the reader's hold.
     written_late = int(np.count_nonzero(writer_late > sync.wait_ns))
-    assert len(complete) >= n_ticks - WARMUP_TICKS - 10 - written_late, (len(complete), written_late, sync.counters())
-    assert sync.late_dropped <= NUM_IMUS * (2 + written_late), (written_late, sync.counters())
+    after = [t for t in complete if min(t) > held_from]
+    assert len(after) >= n_ticks - 1 - held_from - 10 - written_late, (len(after), held_from, written_late, sync.counters())
+    assert sync.late_dropped - late_before <= NUM_IMUS * (2 + written_late), (late_before, written_late, sync.counters())
     times = [f.frame_time_ns for f in frames]
     assert all(b > a for a, b in zip(times, times[1:]))
 
