@@ -27,6 +27,10 @@ from fsglove_retarget.pads import closest_points_one_to_many
 from fsglove_retarget.robot import RobotHand
 
 
+CAPSULE_RAMP_M = 0.005
+"""Pad gap over which ``PadApertureTask`` moves from cap-to-cap contact to the pads' own gap, m."""
+
+
 class PadPairs:
     """Gaps ``(P,)`` and their Jacobians ``(P, nv)`` of thumb–finger pad pairs, cached per configuration.
 
@@ -114,7 +118,14 @@ class PadApertureTask(mink.Task):
         a = min(1.0, gap / self.open_m)
         direction = (1.0 - a) * self.pairs.palmar[self.index] + (a * offset / n if n > 1e-9 else 0.0)
         direction /= max(float(np.linalg.norm(direction)), 1e-9)
-        self._target = (self.pairs.radius[0] + self.pairs.radius[self.index + 1] + gap) * direction
+        # The pads' gap is between their closest points, which are the caps only when the pads
+        # face each other: aim the caps apart by the current cap distance less the pads' gap
+        # (radii at least), so the pads, not the caps, end ``gap`` apart. A closing pinch fades
+        # this in over CAPSULE_RAMP_M and keeps cap against cap at contact.
+        radii = self.pairs.radius[0] + self.pairs.radius[self.index + 1]
+        excess = max(radii, n - float(self.pairs.gap[self.index]))
+        w = min(1.0, gap / CAPSULE_RAMP_M)
+        self._target = (radii + w * (excess - radii) + gap) * direction
         self._share = self.finger_share * (1.0 - a)
         self.cost = np.full(3, float(cost))
 

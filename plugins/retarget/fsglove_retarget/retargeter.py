@@ -282,6 +282,9 @@ class MinkRetargeter(Retargeter):
         """Frames where a pinch ended off its gap and was solved again from its seed."""
         self.reseeded = 0
         """Of those, the frames that kept the second solve."""
+        self.relaxed_steps = 0
+        """IK steps whose collision rows could not all push interpenetrating pairs apart, solved
+        again asking only that none goes deeper."""
         order = self.config.hardware_joints or self.hand.joint_names
         index = {n: i for i, n in enumerate(self.hand.joint_names)}
         self._hardware_index = np.array([index[n] for n in order], dtype=int)
@@ -483,7 +486,16 @@ class MinkRetargeter(Retargeter):
             rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
             G = np.vstack([c.G for c in rows]) if rows else None
             h = np.concatenate([c.h for c in rows]) if rows else None
-            dq = self._ik.step(self._conf, tasks, G, h, self._constraints)
+            try:
+                dq = self._ik.step(self._conf, tasks, G, h, self._constraints)
+            except mink.NoSolutionFound:
+                if h is None:
+                    raise
+                # A pair already interpenetrating asks to be pushed apart by a share of its depth;
+                # wedged between two others (or at a joint limit) that can be infeasible, and holding
+                # the output would repeat the same QP every frame. Ask only that no pair goes deeper.
+                self.relaxed_steps += 1
+                dq = self._ik.step(self._conf, tasks, G, np.maximum(h, 0.0), self._constraints)
             self._conf.update(data.qpos + dq)
             if np.abs(dq).max() < self.options.converged_rad:
                 break

@@ -6,7 +6,9 @@ import mink
 import numpy as np
 import pytest
 
-from fsglove_retarget.aperture import PadContactLimit, PadPairs
+from fsglove_sdk.sim import MotionSpec, generate_motion
+
+from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
 from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, finger_collision_pairs
 from fsglove_retarget.config import leap_config
 from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
@@ -14,6 +16,7 @@ from fsglove_retarget.metrics import commanded_kinematics
 from fsglove_retarget.pads import closest_points, closest_points_one_to_many
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
 from fsglove_retarget.robot import load_robot
+from fsglove_retarget.simulated import hand_frames
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +139,40 @@ def test_retargeted_motion_keeps_pads_out_of_other_fingers(right_model, motion_f
         depth[label] = commanded_kinematics(rt.hand, q, fingers)["penetration"]
     assert depth["limit"].max() <= 0.001 + 1e-9, f"deepest pad contact {1e3 * depth['limit'].max():.1f} mm"
     assert depth["none"].max() > depth["limit"].max()
+
+
+def test_aperture_task_aims_the_pads_gap_not_the_caps(leap) -> None:
+    # Pads that do not face each other are closest somewhere along their length, not at the caps:
+    # a configuration already at the asked pad gap must leave the task nothing to do.
+    model = leap.model
+    pairs = PadPairs(leap, "thumb", ["index"])
+    task = PadApertureTask(pairs, 0)
+    conf = mink.Configuration(model)
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        conf.update(leap.qpos_from_named(rng.uniform(leap.lower, leap.upper)))
+        pairs.update(conf)
+        cap_distance = float(np.linalg.norm(pairs.cap_offset[0]))
+        radii = float(pairs.radius.sum())
+        if pairs.gap[0] >= task.open_m and cap_distance - pairs.gap[0] > radii + 0.005:
+            break
+    else:
+        pytest.fail("no configuration with the pads' closest points away from their caps")
+    task.set_gap(conf, float(pairs.gap[0]), 1.0)
+    np.testing.assert_allclose(task.compute_error(conf), 0.0, atol=1e-9)
+
+
+def test_a_thumb_wedged_between_fingers_never_freezes_the_output(right_model) -> None:
+    # In this free motion the thumb's pad ends up wedged where pushing each interpenetrating pair
+    # apart is infeasible within one step. Holding the output then repeated the same QP every frame
+    # (hundreds of held frames, tips 100+ mm off); the step is solved asking only "no deeper".
+    rng = np.random.default_rng(11)
+    betas = rng.normal(0.0, 1.0, 10)
+    motion = generate_motion(MotionSpec(duration_s=4.0), rng)
+    rt = MinkRetargeter("leap_right", right_model)
+    results = [rt.step(f) for f in hand_frames(right_model, betas, motion.pose, motion.wrist_position, motion.times_ns)]
+    assert rt.relaxed_steps > 0, "the motion no longer wedges the thumb (else this test shows nothing)"
+    assert rt.solver_failures == 0 and all(r.diagnostics.solver_ok for r in results)
+    q = np.array([r.positions for r in results])
+    depth = commanded_kinematics(rt.hand, q, ("index", "middle", "ring"))["penetration"]
+    assert depth.max() <= 0.002, f"deepest pad contact {1e3 * depth.max():.1f} mm"

@@ -148,9 +148,11 @@ def test_human_keypoints_share_the_robot_frame(leap_right: MinkRetargeter, right
         assert cos > 0.95, f"{f}: human finger at {np.degrees(np.arccos(cos)):.0f}° from the robot's"
 
 
-def test_a_pinch_stuck_against_the_fingers_middle_link_comes_loose() -> None:
-    # The left LEAP's thumb meets the middle finger's DIP link before its pad on this sweep: the
-    # plain solve rests there 3.7 mm short (FingerCollisionLimit). Released finger and pinch seeds close it.
+def test_a_pinch_that_meets_the_fingers_middle_link_first_closes() -> None:
+    # The left LEAP's thumb meets the middle finger's DIP link before its pad on this sweep. Aimed
+    # cap to cap, the plain solve rested there 3.7 mm short (FingerCollisionLimit); aimed at the
+    # pads' own gap it closes, and with the released finger and pinch seeds it closes without
+    # a pad deeper than 2 mm in another finger or a jump.
     from fsglove_sdk.sim.pinch import pinch_pose
 
     from fsglove_retarget.collision import FingerCollisionLimit
@@ -175,9 +177,9 @@ def test_a_pinch_stuck_against_the_fingers_middle_link_comes_loose() -> None:
             deepest = min(deepest, float(collisions.distances(rt._conf.data).min()))
         return rt, np.array(q), deepest
 
-    stuck_rt, stuck_q, _ = run(RetargetOptions(reseed_pinch=False, finger_release=0.0, finger_share=1.0))
-    stuck = commanded_kinematics(stuck_rt.hand, stuck_q, ("middle",))["pad_gap"][:, 0]
-    assert np.median(stuck[touching]) > PINCH_SUCCESS_M, "the plain solve stays on the DIP link (else this test shows nothing)"
+    plain_rt, plain_q, _ = run(RetargetOptions(reseed_pinch=False, finger_release=0.0, finger_share=1.0))
+    plain = commanded_kinematics(plain_rt.hand, plain_q, ("middle",))["pad_gap"][:, 0]
+    assert np.median(plain[touching]) <= PINCH_SUCCESS_M, np.round(plain[touching] * 1e3, 1)
 
     rt, q, deepest = run(RetargetOptions())
     gap = commanded_kinematics(rt.hand, q, ("middle",))["pad_gap"][:, 0]
