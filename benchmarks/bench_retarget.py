@@ -22,7 +22,9 @@ Fidelity: ``fsglove_retarget.metrics.robot_metrics`` on each system's commanded 
 (FK and MuJoCo contacts of the commanded configuration) against ground-truth human
 pulp gaps (skinned pulp patches at the true pose) and the documented tip reference
 (``MinkRetargeter.reference_targets``). A cohort that departs from the model (β drawn
-with 2.5× the prior's spread) is scored for mink as an extra row.
+with 2.5× the prior's spread) is scored for mink as an extra row, and so are four more
+subjects (``MORE_SEEDS``, each its own free motion and pinch sweeps; the mean of each figure,
+the deepest penetration): one sequence is one draw of where a pinch meets another link.
 
 Run: ``python benchmarks/bench_retarget.py [--json PATH]``.
 """
@@ -55,6 +57,8 @@ PINCH_FINGERS = ("index", "middle", "ring")
 KEYS = ("p50_ms", "p99_ms", "cpu_p50_ms", "cpu_p99_ms", "tip_err_mm", "pinch_success", "false_close", "aperture_err_mm", "penetration_mm")
 DEX_LEAP = {"scaling": 1.6, "low_pass_alpha": 0.2}
 """dex-retargeting's own LEAP configs (``configs/teleop/leap_hand_right.yml`` and ``..._dexpilot.yml``)."""
+MORE_SEEDS = (31, 32, 33, 34)
+"""Seeds of the extra subjects (free motion and pinch sweeps each), not used while tuning."""
 MP_TIPS = (4, 8, 12, 16)
 """MediaPipe / OpenPose keypoints of the thumb, index, middle and ring tips (wrist is 0)."""
 
@@ -178,6 +182,16 @@ def main(argv: list[str] | None = None) -> int:
     rows, info = run(model, rng.normal(0.0, 1.0, 10), rng, with_baselines=True)
     cohort, _ = run(model, 2.5 * rng.normal(0.0, 1.0, 10), rng, with_baselines=False)
     rows["mink, cohort β ~ N(0, 2.5²)"] = cohort["mink (this plugin)"]
+    # One sequence is one draw of where a pinch meets another link: four more subjects, never
+    # used to tune the retargeter, give the spread (mean of each figure; penetration: the deepest).
+    more = [run(model, r.normal(0.0, 1.0, 10), r, with_baselines=False)[0]["mink (this plugin)"]
+            for r in (np.random.default_rng(s) for s in MORE_SEEDS)]  # fmt: skip
+    rows[f"mink, {len(more)} more subjects (mean)"] = {
+        **{k: float(np.mean([m[k] for m in more])) for k in KEYS if k != "penetration_mm"},
+        "penetration_mm": max(m["penetration_mm"] for m in more),
+        "gap_curve": [(lo, hi, float(np.mean([m["gap_curve"][i][2] for m in more])), sum(m["gap_curve"][i][3] for m in more))
+                      for i, (lo, hi, _, _) in enumerate(more[0]["gap_curve"])],
+    }  # fmt: skip
     print(f"LEAP right, {info['frames']} frames (8 s free motion + 6 pinch sweeps), one thread; "
           f"{info['touch_pair_frames']} touching and {info['open_pair_frames']} open (> 25 mm) thumb–finger pair-frames")  # fmt: skip
     head = f"{'system':42s} {'p50':>6s} {'p99':>6s} {'cpu50':>6s} {'cpu99':>6s} {'tip mm':>7s} {'pinch':>6s} {'false':>6s} {'apert':>6s} {'pen mm':>7s}"

@@ -27,8 +27,10 @@ from fsglove_retarget.pads import closest_points_one_to_many
 from fsglove_retarget.robot import RobotHand
 
 
+CAPSULE_FROM_M = 0.002
+"""Pad gap up to which ``PadApertureTask`` aims cap against cap (a touching pinch), m."""
 CAPSULE_RAMP_M = 0.005
-"""Pad gap over which ``PadApertureTask`` moves from cap-to-cap contact to the pads' own gap, m."""
+"""Pad gap over which it then moves to aiming at the pads' own gap, m."""
 
 
 class PadPairs:
@@ -121,10 +123,10 @@ class PadApertureTask(mink.Task):
         # The pads' gap is between their closest points, which are the caps only when the pads
         # face each other: aim the caps apart by the current cap distance less the pads' gap
         # (radii at least), so the pads, not the caps, end ``gap`` apart. A closing pinch fades
-        # this in over CAPSULE_RAMP_M and keeps cap against cap at contact.
+        # this in from CAPSULE_FROM_M over CAPSULE_RAMP_M and keeps cap against cap at contact.
         radii = self.pairs.radius[0] + self.pairs.radius[self.index + 1]
         excess = max(radii, n - float(self.pairs.gap[self.index]))
-        w = min(1.0, gap / CAPSULE_RAMP_M)
+        w = min(1.0, max(0.0, gap - CAPSULE_FROM_M) / CAPSULE_RAMP_M)
         self._target = (radii + w * (excess - radii) + gap) * direction
         self._share = self.finger_share * (1.0 - a)
         self.cost = np.full(3, float(cost))
