@@ -91,7 +91,18 @@ def run(args: argparse.Namespace) -> int:
     opened = []
     stop = threading.Event()
     items: queue.Queue = queue.Queue(maxsize=10_000)
-    previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # Ctrl-C and SIGTERM only ask the loop to stop: an exception raised inside exporter.write
+    # could land between a chunk's bookkeeping and its bytes and lose the chunk. An inherited
+    # ignored SIGINT (a background job) stays ignored.
+    stopping = threading.Event()
+
+    def request_stop(signum, frame) -> None:
+        stopping.set()
+
+    previous_term = signal.signal(signal.SIGTERM, request_stop)
+    previous_int = signal.getsignal(signal.SIGINT)
+    if previous_int is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, request_stop)
     exporter = None
     pending = PendingOutput(args.output) if args.output.exists() else None
     frames = 0
@@ -119,20 +130,19 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"recording to {args.output}" + (f" for {args.duration:g} s" if args.duration else "; Ctrl-C to stop"))
         deadline = None if args.duration is None else time.monotonic() + args.duration
         live = set(glove_specs)
-        try:
-            while live and (deadline is None or time.monotonic() < deadline):
-                try:
-                    item = items.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                if isinstance(item, _Ended):
-                    live.discard(item.name)
-                elif isinstance(item, Exception):
-                    console.print(f"[red]{item}[/red]")
-                else:
-                    exporter.write(item)
-                    frames += 1
-        except KeyboardInterrupt:
+        while live and not stopping.is_set() and (deadline is None or time.monotonic() < deadline):
+            try:
+                item = items.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if isinstance(item, _Ended):
+                live.discard(item.name)
+            elif isinstance(item, Exception):
+                console.print(f"[red]{item}[/red]")
+            else:
+                exporter.write(item)
+                frames += 1
+        if stopping.is_set():
             console.print("stopping")
         if not frames:
             raise CommandFailed(f"nothing was recorded: the source(s) {', '.join(args.source)} gave no frame"
@@ -153,3 +163,5 @@ def run(args: argparse.Namespace) -> int:
         elif not frames and exporter is not None:
             args.output.unlink(missing_ok=True)
         signal.signal(signal.SIGTERM, previous_term)
+        if previous_int is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, previous_int)
