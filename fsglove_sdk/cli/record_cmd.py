@@ -91,13 +91,12 @@ def run(args: argparse.Namespace) -> int:
     opened = []
     stop = threading.Event()
     items: queue.Queue = queue.Queue(maxsize=10_000)
-    # Ctrl-C and SIGTERM only ask the loop to stop: an exception raised inside exporter.write
-    # could land between a chunk's bookkeeping and its bytes and lose the chunk. An inherited
-    # ignored SIGINT (a background job) stays ignored.
-    stopping = threading.Event()
+    # Ctrl-C and SIGTERM only set ``stop`` (the pumps' and the loop's): an exception raised inside
+    # exporter.write could land between a chunk's bookkeeping and its bytes and lose the chunk.
+    # An inherited ignored SIGINT (a background job) stays ignored.
 
     def request_stop(signum, frame) -> None:
-        stopping.set()
+        stop.set()
 
     previous_term = signal.signal(signal.SIGTERM, request_stop)
     previous_int = signal.getsignal(signal.SIGINT)
@@ -130,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"recording to {args.output}" + (f" for {args.duration:g} s" if args.duration else "; Ctrl-C to stop"))
         deadline = None if args.duration is None else time.monotonic() + args.duration
         live = set(glove_specs)
-        while live and not stopping.is_set() and (deadline is None or time.monotonic() < deadline):
+        while live and not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             try:
                 item = items.get(timeout=0.1)
             except queue.Empty:
@@ -142,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 exporter.write(item)
                 frames += 1
-        if stopping.is_set():
+        if stop.is_set():
             console.print("stopping")
         if not frames:
             raise CommandFailed(f"nothing was recorded: the source(s) {', '.join(args.source)} gave no frame"
