@@ -577,9 +577,10 @@ class _HandRun:
             metrics = retargeter.evaluate(robot_results, np.array(human_gaps, dtype=float), robot_frames)
             r.robot = {k: float(metrics[k]) for k in ROBOT_METRICS}
             # Against the gaps the retargeter was given (the calibrated stream's own pulps): what
-            # the retargeter controls, without the calibration's pinch error.
+            # the retargeter controls, without the calibration's pinch error. An aperture, not a
+            # pinch success: a stream whose pulps never come within TOUCH_M has no touching frame.
             given = [[res.diagnostics.pinch_distance_m[f] for f in LEAP_FINGERS] for res in robot_results]
-            r.robot["pinch_success_vs_stream"] = float(retargeter.evaluate(robot_results, np.array(given, dtype=float))["pinch_success"])
+            r.robot["aperture_err_mm_vs_stream"] = float(retargeter.evaluate(robot_results, np.array(given, dtype=float))["aperture_err_mm"])
         clock_err = np.abs(np.array(scoring.clock_offsets, dtype=float))
         r.clock_offset_error_ms = float(np.median(clock_err)) / 1e6 if clock_err.size else float("nan")
 
