@@ -3,15 +3,17 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-PIP_INSTALL := $(PY) -m pip install --quiet --constraint constraints.txt
+# uv installs the pinned set in parallel (about 40 s on a fresh clone, against 2 min for pip);
+# pip's find-links (where this machine keeps its CPU-only torch wheel) is passed on to it.
+UV_INSTALL := $(VENV)/bin/uv pip install --quiet --python $(PY) --constraint constraints.txt $(if $(PIP_FIND_LINKS),--find-links $(PIP_FIND_LINKS))
 
 .PHONY: demo test test-serial test-slow bench docs install proto clean
 
 $(STAMP): pyproject.toml constraints.txt plugins/trackers/pyproject.toml plugins/exporters/pyproject.toml plugins/retarget/pyproject.toml plugins/leap_hardware/pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP_INSTALL) --upgrade pip
-	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e '.[pc,dev,viewer,batch]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget -e plugins/leap_hardware
+	$(PY) -m pip install --quiet --constraint constraints.txt uv
+	$(UV_INSTALL) --compile-bytecode torch==2.13.0 -e '.[pc,dev,viewer,batch]' -e plugins/trackers -e 'plugins/exporters[test]' -e plugins/retarget -e plugins/leap_hardware
+	$(UV_INSTALL) --no-deps anny
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -32,6 +34,7 @@ test-serial: $(STAMP)
 # imports into the Debian blender package.
 test-slow: $(STAMP)
 	test -x /usr/bin/chromium -a -x /usr/bin/blender || (apt-get update && apt-get install -y chromium && apt-get install -y --no-install-recommends blender)
+	$(UV_INSTALL) -e '.[browser-test]'
 	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m slow
 
 # bench_serve_cost counts instructions with valgrind callgrind (the Debian package).

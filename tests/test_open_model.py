@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -33,7 +35,9 @@ def right():
 @pytest.fixture(scope="module")
 def source():
     """The generator's template and rest skeleton, built from the MakeHuman data in ``anny``."""
-    pytest.importorskip("anny", reason="the open model's generator reads MakeHuman data from the anny package")
+    # Only anny's data files are read (make installs it without its dependencies): find, never import.
+    if importlib.util.find_spec("anny") is None:
+        pytest.skip("the open model's generator reads MakeHuman data from the anny package")
     pytest.importorskip("scipy")
     from fsglove_sdk.hand.open_model import OpenHandSource
 

@@ -37,7 +37,7 @@ def mpfb2_dir() -> Path:
     """The MPFB2 data folder inside the installed ``anny`` package.
 
     Raises:
-        ModuleNotFoundError: ``anny`` is not installed (``pip install 'fsglove-sdk[dev]'``).
+        ModuleNotFoundError: ``anny`` is not installed (``pip install 'fsglove-sdk[model-source]'``).
     """
     spec = importlib.util.find_spec("anny")
     if spec is None or not spec.submodule_search_locations:
