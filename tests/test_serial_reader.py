@@ -252,6 +252,9 @@ def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):
 
         old = state["pty"]
         state["pty"] = PtyPair()  # the device comes back under a new node, not yet linked
+        # Unplugged, its node goes (as udev removes it): the old pts number is free for any other
+        # process's new pty at once (another test worker's), so the link must not keep naming it.
+        os.unlink(link)
         old.close()
         assert wait_for(lambda: not reader.health()[5].connected)
         down = reader.health()[5]
@@ -358,6 +361,40 @@ def test_stop_is_idempotent_and_unreachable_port_is_reported():
     reader.stop()
     reader.stop()
     assert not reader.running
+
+
+def _descriptor_is_open(fd: int) -> bool:
+    try:
+        os.fstat(fd)
+        return True
+    except OSError:
+        return False
+
+
+def test_stops_from_several_threads_close_each_descriptor_once():
+    # A second close of a number the process has since reused would close someone else's file.
+    for _ in range(20):
+        reader = SerialGloveReader(glove_config(["/dev/does-not-exist-fsglove"], [0]), backoff_s=(0.02, 0.05))
+        reader.start()
+        errors: list[BaseException] = []
+
+        def stop() -> None:
+            try:
+                reader.stop()
+            except BaseException as exc:
+                errors.append(exc)
+
+        threads = [threading.Thread(target=stop) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=10)
+        reused = [os.pipe() for _ in range(4)]
+        assert not errors and not reader.running
+        assert all(_descriptor_is_open(fd) for pair in reused for fd in pair)
+        for pair in reused:
+            for fd in pair:
+                os.close(fd)
 
 
 def test_serial_source_from_spec_names_the_problem(tmp_path):

@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 
+from fsglove_sdk.datamodel import NUM_IMUS
 from fsglove_sdk.driver.config import load_config
 from fsglove_sdk.protocol.hi229 import SYNC, Hi229Decoder, encode_imusol
 from fsglove_sdk.sim.glove import SimulatedGlove, corrupt_frame, encode_sync_free
@@ -130,6 +131,22 @@ def test_config_maps_ports_to_imus(tmp_path):
         assert all(os.path.exists(p) for p in glove.port_paths)
     finally:
         glove.stop()
+
+
+def test_stopping_twice_never_closes_a_reused_descriptor():
+    glove = SimulatedGlove(seed=1, duration_s=0.2).open()
+    glove.stop()
+    # The ports' numbers are free again: new files get them, and the second stop must leave them be.
+    reused = [os.pipe() for _ in range(NUM_IMUS)]
+    glove.stop()
+    try:
+        for pair in reused:
+            for fd in pair:
+                os.fstat(fd)
+    finally:
+        for pair in reused:
+            for fd in pair:
+                os.close(fd)
 
 
 def test_played_motion_bounds_the_run(tmp_path):

@@ -163,6 +163,7 @@ class SerialGloveReader:
         self._by_imu = {p.imu: p for p in self._ports}
         self._stop = threading.Event()
         self._lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._wake_r, self._wake_w = -1, -1
         self._started = False
@@ -190,25 +191,28 @@ class SerialGloveReader:
         self._thread.start()
 
     def stop(self) -> None:
-        """Stop the threads and close the ports. Idempotent."""
+        """Stop the threads and close the ports. Idempotent, and safe from several threads at once."""
         self._stop.set()
-        if self._wake_w >= 0:
-            try:
-                os.write(self._wake_w, b"x")
-            except OSError:
-                pass
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-        for port in self._ports:
-            if port.thread is not None:
-                port.thread.join()
-                port.thread = None
-            self._close(port)
-        for fd in (self._wake_r, self._wake_w):
-            if fd >= 0:
-                os.close(fd)
-        self._wake_r = self._wake_w = -1
+        # One closer at a time: a second would close descriptor numbers the process may already
+        # have handed to someone else (another library's epoll, a file being written).
+        with self._stop_lock:
+            if self._wake_w >= 0:
+                try:
+                    os.write(self._wake_w, b"x")
+                except OSError:
+                    pass
+            if self._thread is not None:
+                self._thread.join()
+                self._thread = None
+            for port in self._ports:
+                if port.thread is not None:
+                    port.thread.join()
+                    port.thread = None
+                self._close(port)
+            for fd in (self._wake_r, self._wake_w):
+                if fd >= 0:
+                    os.close(fd)
+            self._wake_r = self._wake_w = -1
 
     def health(self, now_ns: int | None = None) -> list[ImuHealth]:
         """Health of all 16 IMUs (index = IMU); IMUs without a port are reported disconnected."""

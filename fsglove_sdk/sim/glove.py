@@ -97,11 +97,14 @@ class PtyPort:
         self.path = os.ttyname(self.slave_fd)
 
     def close(self) -> None:
+        """Close both ends. Idempotent: a descriptor number is closed once, never after its reuse."""
         for fd in (self.master_fd, self.slave_fd):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self.master_fd = self.slave_fd = -1
 
 
 @dataclass(frozen=True)
