@@ -69,7 +69,7 @@ def test_send_setup_writes_the_exact_bytes_and_reads_the_replies():
     with PtyPair() as pty:
         device = FakeDevice(pty)
         device.start()
-        result = send_setup(pty.path, 115200, rate_hz=100, baud=115200, mode="9axis", pause_s=0.05)
+        result = send_setup(pty.path, 115200, rate_hz=100, baud=115200, mode="9axis", pause_s=0.05, reply_timeout_s=10.0)
         device.running = False
         device.join()
     assert bytes(device.received) == b"".join(EXPECTED_9AXIS_100HZ)
@@ -136,7 +136,9 @@ def test_cli_setup_and_scan_over_a_pty(tmp_path, capsys):
         )
         device = FakeDevice(pty)
         device.start()
-        code = main(["imu", "setup", "--config", str(config), "--imu", "4", "--mode", "6axis", "--pause", "0.03"])
+        # The device is a thread of this process: on a busy machine its OK can come late.
+        code = main(["imu", "setup", "--config", str(config), "--imu", "4", "--mode", "6axis", "--pause", "0.03",
+                     "--reply-timeout", "10"])  # fmt: skip
         device.running = False
         device.join()
         assert code == 0

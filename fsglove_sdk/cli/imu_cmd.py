@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fsglove_sdk.driver.at_commands import REPLY_TIMEOUT_S
+
 DEFAULT_SCAN_BAUDS = (115200, 921600, 460800, 230400, 9600)
 
 
@@ -29,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     setup.add_argument("--mode", choices=("6axis", "9axis"), help="fusion mode")
     setup.add_argument("--current-baud", type=int, help="baud the module uses now (default: config's, else 115200)")
     setup.add_argument("--pause", type=float, default=0.1, help="pause after each command, s")
+    setup.add_argument("--reply-timeout", type=float, default=REPLY_TIMEOUT_S,
+                       help="longest wait for each command's OK, s (a busy host reads replies late)")  # fmt: skip
     setup.set_defaults(func=run_setup)
 
 
@@ -115,7 +119,7 @@ def run_setup(args: argparse.Namespace) -> int:
     ok = True
     for url, imu, current in targets:
         try:
-            result = send_setup(url, current, rate, baud, mode, pause_s=args.pause)
+            result = send_setup(url, current, rate, baud, mode, pause_s=args.pause, reply_timeout_s=args.reply_timeout)
         except (OSError, ValueError) as exc:
             ok = False
             table.add_row(url, imu, str(current), "[red]error[/red]", str(exc))

@@ -85,8 +85,12 @@ def send_setup(
     baud: int,
     mode: str,
     pause_s: float = 0.1,
+    reply_timeout_s: float = REPLY_TIMEOUT_S,
 ) -> SetupResult:
     """Configure the HI229 on ``port_url`` (open at ``current_baud``); returns commands and replies.
+
+    Each command but the reset waits at least ``pause_s`` and at most ``reply_timeout_s`` (s) for
+    its ``OK``: a reply is prompt on the wire, but a busy host may read it late.
 
     Raises:
         ValueError: bad settings (see ``setup_sequence``).
@@ -100,9 +104,9 @@ def send_setup(
             ser.write(command)
             ser.flush()
             # The reset answers nothing; every other command waits for its OK (bounded).
-            reply_timeout_s = 0.0 if command == commands[-1] else max(pause_s, REPLY_TIMEOUT_S)
+            wait_s = 0.0 if command == commands[-1] else max(pause_s, reply_timeout_s)
             result.sent.append(command)
-            result.replies.append(_read_reply(ser, pause_s, reply_timeout_s))
+            result.replies.append(_read_reply(ser, pause_s, wait_s))
     return result
 
 
