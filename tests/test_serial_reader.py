@@ -80,13 +80,14 @@ class TickWriter:
         self._proc.stdin.write(self._chunk)
         self._proc.stdin.close()
 
-    def join(self) -> np.ndarray:
-        """Wait for the last tick; the lateness of each tick's writes against the writer's schedule, ns."""
+    def join(self) -> tuple[np.ndarray, np.ndarray]:
+        """Wait for the last tick. Per tick: the lateness of its writes against the writer's
+        schedule (ns), and whether a port's buffer was still full (a frame the device never sent)."""
         reports = self._proc.stdout.read()  # the tick reports, until the last tick is written
         self._proc.wait(30)
         ticks = np.array(list(REPORT.iter_unpack(reports[: len(reports) // REPORT.size * REPORT.size])), dtype=np.int64)
         scheduled = ticks[:, 0] * PERIOD_MS * 1_000_000
-        return ticks[:, 1] - scheduled - np.min(ticks[:, 1] - scheduled)
+        return ticks[:, 1] - scheduled - np.min(ticks[:, 1] - scheduled), ticks[:, 2] != 0
 
 
 def test_source_over_16_ptys_flags_exactly_the_lost_samples():
@@ -202,7 +203,7 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         late_before, frames_before = source.sync.late_dropped, len(frames)
         with source.reader._lock:
             time.sleep(1.5)
-        writer_late = writer.join()
+        writer_late, unsent = writer.join()
         time.sleep(0.5)
         source.close()
         consumer.join(10)
@@ -216,11 +217,13 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
     held_from = max(max(t) for t in ticks[:frames_before] if t)  # the last tick out before the hold
     sync = source.sync
     # The device side can be held up too on a busy machine: ticks it wrote later than any frame
-    # waits (slop + latency) may be late however the reader behaves; none is lost to the reader's hold.
-    written_late = int(np.count_nonzero(writer_late > sync.wait_ns))
+    # waits (slop + latency) may be late however the reader behaves, and a tick that found a port's
+    # buffer full was never sent; none is lost to the reader's hold.
+    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
     after = [t for t in complete if min(t) > held_from]
-    assert len(after) >= n_ticks - 1 - held_from - 10 - written_late, (len(after), held_from, written_late, sync.counters())
-    assert sync.late_dropped - late_before <= NUM_IMUS * (2 + written_late), (late_before, written_late, sync.counters())
+    missing = sorted(set(range(held_from + 1, n_ticks)) - {min(t) for t in after})
+    assert len(after) >= n_ticks - 1 - held_from - 10 - written_late, (len(after), held_from, written_late, missing, sync.counters())
+    assert sync.late_dropped - late_before <= NUM_IMUS * (2 + written_late), (late_before, written_late, missing, sync.counters())
     times = [f.frame_time_ns for f in frames]
     assert all(b > a for a, b in zip(times, times[1:]))
 
