@@ -4,9 +4,12 @@ A finger's pad (``robot.PAD_GEOM``) may touch another finger's pad in a pinch,
 which the aperture task and ``aperture.PadContactLimit`` govern (thumb–finger
 pads). Everything else a pad meets on another finger — the thumb's pad swinging
 across the ring finger's links, a long finger's pad pressed into its neighbour —
-is interpenetration the hardware cannot do. ``finger_collision_pairs`` lists those
-geom pairs (pad × every colliding geom of another finger, plus the pad pairs not
-already governed); ``FingerCollisionLimit`` bounds their distances in the IK step.
+is interpenetration the hardware cannot do, and so is the thumb's distal phalanx
+pushed through a long finger's middle phalanges to bring the pads together.
+``finger_collision_pairs`` lists those geom pairs (pad × every colliding geom of
+another finger, the pad pairs not already governed, and the thumb's last two links
+× each long finger's middle two); ``FingerCollisionLimit`` bounds their distances
+in the IK step.
 """
 
 from __future__ import annotations
@@ -28,10 +31,12 @@ def finger_bodies(hand: RobotHand) -> dict[int, str]:
 
 
 def finger_collision_pairs(hand: RobotHand, governed: Iterable[tuple[str, str]] = ()) -> list[tuple[int, int]]:
-    """Geom id pairs ``(pad, other)``: each pad against every colliding geom of the other fingers.
+    """Geom id pairs: each pad against every colliding geom of the other fingers (``(pad, other)``),
+    and the thumb's last two links against each long finger's middle two (``(thumb link, finger link)``).
 
     ``governed`` names finger pairs whose two *pads* are left out (another constraint holds
-    them, e.g. the thumb–finger apertures). Each unordered pair appears once.
+    them, e.g. the thumb–finger apertures). Each unordered pair appears once. The links next to
+    the pads are not paired with each other: pads in contact can bring them within their radii.
     """
     model = hand.model
     finger_of = finger_bodies(hand)
@@ -48,6 +53,11 @@ def finger_collision_pairs(hand: RobotHand, governed: Iterable[tuple[str, str]] 
             if g in pad_finger and frozenset((finger, pad_finger[g])) in skip:
                 continue
             pairs.add((min(pad, g), max(pad, g)) if g in pad_finger else (pad, g))
+    if "thumb" in hand.tip_sites:
+        thumb_links = set(finger_chain(hand, "thumb")[-3:-1])
+        middle_links = {b for f in hand.tip_sites if f != "thumb" for b in finger_chain(hand, f)[1:3]}
+        for a in (g for g in colliding if int(model.geom_bodyid[g]) in thumb_links):
+            pairs.update((a, b) for b in colliding if int(model.geom_bodyid[b]) in middle_links)
     return sorted(pairs)
 
 

@@ -99,9 +99,14 @@ def test_collision_pairs_are_pads_against_other_fingers(leap) -> None:
     pairs = finger_collision_pairs(leap, governed)
     pads = {g: f for f, g in leap.pad_geoms.items()}
     assert len(pairs) == len(set(pairs)) > 20
+    # The thumb's distal links against the long fingers' middle phalanges (the LEAP's pip and dip links).
+    thumb_distal = {model.body(n).id for n in ("thumb_dip", "thumb_fingertip")}
+    middle = {model.body(n).id for n in ("pip", "dip", "pip_2", "dip_2", "pip_3", "dip_3")}
+    link_pairs = {(int(model.geom_bodyid[a]), int(model.geom_bodyid[b])) for a, b in pairs if a not in pads and b not in pads}
+    assert link_pairs == {(t, m) for t in thumb_distal for m in middle}
     for a, b in pairs:
         fa, fb = finger_of[int(model.geom_bodyid[a])], finger_of[int(model.geom_bodyid[b])]
-        assert fa != fb and (a in pads or b in pads)
+        assert fa != fb
         if a in pads and b in pads:
             assert {pads[a], pads[b]} not in [set(p) for p in governed], "thumb–finger pads belong to the aperture limit"
     # Every long finger's link geometry is paired with the thumb's pad (the pad that swept through them).
