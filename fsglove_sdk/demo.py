@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -161,7 +162,8 @@ class HandReport:
         pinch_mm: Finger → estimated thumb–finger pad distance in the held-out pinches.
         robot: The LEAP's robot-side metrics from its own kinematics (``Retargeter.evaluate``): pinch
             success, false closures, aperture error, commanded penetration, tip error, against the
-            true human pulp gaps.
+            true human pulp gaps; ``*_vs_stream``: the aperture error and the gap curve (rows of
+            human gap from, to (mm), median robot pad gap (mm), pair-frames) against the stream's.
         retarget_ms: Per-frame retargeting time, p50 and p99.
         clock_offset_error_ms: Median |estimated server→client clock offset| (the truth is 0 on one machine).
         refinement_deg: Largest installation correction the online refinement made, deg.
@@ -200,7 +202,7 @@ class HandReport:
     mesh_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     wrist_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     pinch_mm: dict[str, float] = field(default_factory=dict)
-    robot: dict[str, float] = field(default_factory=dict)
+    robot: dict[str, Any] = field(default_factory=dict)
     retarget_ms: tuple[float, float] = (float("nan"), float("nan"))
     exports: list[Path] = field(default_factory=list)
     true_betas: np.ndarray = field(default_factory=lambda: np.zeros(10))
@@ -577,10 +579,13 @@ class _HandRun:
             metrics = retargeter.evaluate(robot_results, np.array(human_gaps, dtype=float), robot_frames)
             r.robot = {k: float(metrics[k]) for k in ROBOT_METRICS}
             # Against the gaps the retargeter was given (the calibrated stream's own pulps): what
-            # the retargeter controls, without the calibration's pinch error. An aperture, not a
-            # pinch success: a stream whose pulps never come within TOUCH_M has no touching frame.
+            # the retargeter controls, without the calibration's pinch error. An aperture and a gap
+            # curve, not a pinch success: a stream whose pulps never come within TOUCH_M has no
+            # touching frame.
             given = [[res.diagnostics.pinch_distance_m[f] for f in LEAP_FINGERS] for res in robot_results]
-            r.robot["aperture_err_mm_vs_stream"] = float(retargeter.evaluate(robot_results, np.array(given, dtype=float))["aperture_err_mm"])
+            vs_stream = retargeter.evaluate(robot_results, np.array(given, dtype=float))
+            r.robot["aperture_err_mm_vs_stream"] = float(vs_stream["aperture_err_mm"])
+            r.robot["gap_curve_vs_stream"] = [list(row) for row in vs_stream["gap_curve"]]
         clock_err = np.abs(np.array(scoring.clock_offsets, dtype=float))
         r.clock_offset_error_ms = float(np.median(clock_err)) / 1e6 if clock_err.size else float("nan")
 

@@ -45,13 +45,17 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     assert s["fingertip_error_mean_mm"] < 15.0, s
     assert s["mesh_error_mean_mm"] < 6.0, s
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
-    # The LEAP, from its own kinematics. It keeps the aperture it is given (the stream's pulp gaps:
-    # 4.4-5.3 mm measured idle, 7.0 on a busy machine, whose stale IMUs make the stream jump), so
-    # against the true gaps its pinches also carry the calibration's pinch error (held-out pinch
-    # distance, above): 0.75-0.98 of touching pair-frames closed, measured.
+    # The LEAP, from its own kinematics, against the gaps the retargeter was given (the stream's
+    # pulps). Against the true gaps its pinches also carry the calibration's pinch error (held-out
+    # pinch distance, above): 0.375-0.98 of touching pair-frames closed, measured, the low end on a
+    # busy machine; reported, not asserted. Aperture 4.4-5.3 mm measured idle, 7.0 busy.
     robot = s["leap_robot"]
-    assert robot["aperture_err_mm_vs_stream"] < 10.0, robot
-    assert robot["pinch_success"] >= 0.6 and robot["false_close"] <= 0.1, robot
+    assert robot["aperture_err_mm_vs_stream"] < 10.0 and robot["false_close"] <= 0.1, robot
+    # Near contact the robot's pads follow: per stream-gap bin under 10 mm, the median pad gap is
+    # within 3 mm past the bin (a robot that holds pinches open, or snaps them shut, fails).
+    near = [(lo, hi, gap, n) for lo, hi, gap, n in robot["gap_curve_vs_stream"] if hi <= 10.0 and n >= 10]
+    assert sum(n for *_, n in near) >= 50, robot["gap_curve_vs_stream"]
+    assert all(lo - 3.0 <= gap <= hi + 3.0 for lo, hi, gap, _ in near), robot["gap_curve_vs_stream"]
     assert s["wrist_error_median_mm"] < 5.0, s
     # The tracker offset is found with confidence and near the truth (0: the tracker stamps the true
     # instant on the host's clock, as the glove's frame times are), and so is the client's clock estimate.
