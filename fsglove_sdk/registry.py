@@ -110,10 +110,17 @@ def discover(group: str | None = None) -> list[PluginInfo]:
 
 
 def load(group: str, name: str) -> type[Plugin]:
-    """The plugin class registered as ``name`` in ``group``; ``PluginError`` if unusable."""
-    infos = [i for i in discover(group) if i.name == name]
+    """The plugin class registered as ``name`` in ``group``; ``PluginError`` if unusable.
+
+    Only ``name``'s entry point is imported: the other plugins of the group (and what they
+    import, e.g. gRPC's runtime for the network sources) stay out of the process.
+    """
+    if group not in _BASE_FOR_GROUP:
+        raise ValueError(f"unknown plugin group {group!r}; expected one of {', '.join(GROUPS)}")
+    eps = metadata.entry_points(group=group)
+    infos = [_load(ep, group) for ep in sorted(eps, key=lambda e: e.name) if ep.name == name]
     if not infos:
-        available = ", ".join(sorted(i.name for i in discover(group))) or "none"
+        available = ", ".join(sorted({ep.name for ep in eps})) or "none"
         raise PluginError(f"no plugin {name!r} in {group} (installed: {available})")
     info = infos[0]
     if info.obj is None:

@@ -1,5 +1,6 @@
 """Plugin discovery through real entry points: temporary distributions put on sys.path."""
 
+import subprocess
 import sys
 import textwrap
 
@@ -65,9 +66,19 @@ def test_load_by_name(plugin_dists):
         load(GROUP_EXPORTERS, "nope")
 
 
+def test_loading_one_plugin_imports_no_other():
+    # A process recording a simulated glove never loads gRPC's runtime for the network sources
+    # registered beside it (fresh interpreter: this one may have imported grpc already).
+    code = "import sys; from fsglove_sdk.registry import load; load('fsglove.sources', 'sim'); print('grpc' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
+    assert out.strip() == "False"
+
+
 def test_unknown_group_is_refused():
     with pytest.raises(ValueError, match="unknown plugin group"):
         discover("fsglove.nonsense")
+    with pytest.raises(ValueError, match="unknown plugin group"):
+        load("fsglove.nonsense", "x")
 
 
 @pytest.mark.parametrize(
