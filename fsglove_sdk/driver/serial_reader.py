@@ -45,6 +45,10 @@ RATE_WINDOW_NS = 1_000_000_000
 READ_CHUNK = 1024
 """Most bytes taken from a port per read: 12 frames, so a backlog is read round the ports in steps of
 ~120 ms, well inside the synchronizer's horizon, and every IMU's part of a frame is in before it closes."""
+BACKLOG_SETTLE_S = 0.005
+"""After a backlog, how long the reader waits for more before flushing, s: a pty (or USB serial)
+driver hands a backlog on a few KB at a time from its own kernel worker, so a port can look
+drained for a moment while the rest of its backlog is still on its way."""
 
 ItemCallback = Callable[[int, int, int, int, bytes], None]
 """``on_item(imu, device_time_ns, host_time_ns, seq, item)`` with a raw 76-byte IMUSOL item."""
@@ -284,6 +288,8 @@ class SerialGloveReader:
                     # for it are in the first round too, so no port runs a chunk ahead of another.
                     if ready:
                         ready = poller.poll(0)
+                    settle = True
+                    any_backlog = False
                     while ready:
                         backlog = False
                         for fd, _ in ready:
@@ -310,7 +316,15 @@ class SerialGloveReader:
                                 continue
                             self._feed(port, data, now)
                             backlog = backlog or len(data) == READ_CHUNK
-                        ready = poller.poll(0) if backlog else ()
+                        any_backlog = any_backlog or backlog
+                        settle = settle or backlog
+                        if backlog:
+                            ready = poller.poll(0)
+                        elif any_backlog and settle:
+                            settle = False
+                            ready = poller.poll(BACKLOG_SETTLE_S)
+                        else:
+                            ready = ()
                     now = clock()
                     if self.on_wake is not None:
                         next_wake = self.on_wake(now)
