@@ -65,12 +65,14 @@ def test_export_needs_a_profile_and_names_bad_input(tmp_path, sim_right, capsys)
 
 
 def _start_recording(out, *extra):
-    cmd = [sys.executable, "-m", "fsglove_sdk.cli.main", "record", "--source", "sim:right,seed=2,duration=20",
-           "--chunk-seconds", "0.2", *extra, str(out)]  # fmt: skip
+    args = ["record", "--source", "sim:right,seed=2,duration=20", "--chunk-seconds", "0.2", *extra, str(out)]
     # SIGINT as a terminal delivers it: a runner that started the suite in the background (SIGINT
-    # ignored, inherited) would otherwise hand the recorder an ignored Ctrl-C.
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    # ignored, inherited) would otherwise hand the recorder an ignored Ctrl-C. Set in the child's
+    # own interpreter, not by a preexec_fn: that forks this gRPC-using process for real, and gRPC's
+    # fork handlers aborted such children ("Epoll1Poller ... Bad file descriptor", exit -6).
+    start = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+             "sys.argv = ['fsglove', *sys.argv[1:]]; runpy.run_module('fsglove_sdk.cli.main', run_name='__main__')")  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", start, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30
     while not (out.exists() and out.stat().st_size > 20_000):
         assert proc.poll() is None, proc.communicate()
