@@ -288,8 +288,7 @@ class SerialGloveReader:
                     # for it are in the first round too, so no port runs a chunk ahead of another.
                     if ready:
                         ready = poller.poll(0)
-                    settle = True
-                    any_backlog = False
+                    settle = False  # a full chunk came since the last settling wait
                     while ready:
                         backlog = False
                         for fd, _ in ready:
@@ -316,11 +315,10 @@ class SerialGloveReader:
                                 continue
                             self._feed(port, data, now)
                             backlog = backlog or len(data) == READ_CHUNK
-                        any_backlog = any_backlog or backlog
-                        settle = settle or backlog
                         if backlog:
+                            settle = True
                             ready = poller.poll(0)
-                        elif any_backlog and settle:
+                        elif settle:
                             settle = False
                             ready = poller.poll(BACKLOG_SETTLE_S)
                         else:
