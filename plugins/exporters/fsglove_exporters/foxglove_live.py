@@ -186,7 +186,11 @@ class FoxgloveLiveSink(Exporter):
             self._log(f"/robot/{side}/joints", JOINT_STATE_SCHEMA, t, joint_state(t, robot))
 
     def close(self) -> None:
-        """Stop the server. Idempotent."""
+        """Stop the server. Idempotent.
+
+        Messages the SDK still queues for a client are dropped (its server has no flush): a
+        client that must see the last frames reads them before the stream ends.
+        """
         if self._closed:
             return
         self._closed = True

@@ -21,16 +21,24 @@ from fsglove_exporters.foxglove_live import FoxgloveLiveSink
 
 
 class GatedSource:
-    """Recorded frames behind the Source interface, released once the client has subscribed."""
+    """Recorded frames behind the Source interface, released once the client has subscribed.
 
-    def __init__(self, frames):
+    With ``hold_open`` the source stays live after its last frame until ``end`` is set (or 30 s):
+    the stream's end closes the sink's server, which drops what it still queues for a client.
+    """
+
+    def __init__(self, frames, hold_open: bool = False):
         self._frames = frames
         self.release = threading.Event()
+        self.end = threading.Event()
+        if not hold_open:
+            self.end.set()
         self.closed = False
 
     def frames(self):
         self.release.wait(30.0)
         yield from self._frames
+        self.end.wait(30.0)
 
     def health(self):
         return [ImuHealth(k, "", 100.0, 10, connected=True) for k in range(NUM_IMUS)]
@@ -52,7 +60,7 @@ def test_the_viewer_sends_every_calibrated_frame(sim_right, tmp_path):
     frames = sim_right.frames[:60]
     state = ViewerState(load_hand_model, profile, "p.json")
     sink = FoxgloveLiveSink("127.0.0.1:0", {"hands": ["right"], "mesh_rate_hz": 0})
-    source = GatedSource(frames)
+    source = GatedSource(frames, hold_open=True)
     app = ViewerApp(source, state, make_robot=None, port=0, fps=30.0, sinks=[sink])
     client = None
     topics = ["/hand/right/tf", "/glove/right/health"]
@@ -70,6 +78,7 @@ def test_the_viewer_sends_every_calibrated_frame(sim_right, tmp_path):
                 got[topic].append((log_time, msg))
             app.render_once()
     finally:
+        source.end.set()
         if client is not None:
             client.close()
         app.stop()
