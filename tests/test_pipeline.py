@@ -31,15 +31,16 @@ class Tag:
 
 
 class ListSink:
-    def __init__(self, delay_s: float = 0.0, gate: threading.Event | None = None) -> None:
+    def __init__(self, delay_s: float = 0.0, gate: threading.Event | None = None, gate_s: float = 5.0) -> None:
         self.items: list[LiveFrame] = []
         self.closed = 0
         self.delay_s = delay_s
         self.gate = gate
+        self.gate_s = gate_s
 
     def write(self, item: LiveFrame) -> None:
         if self.gate is not None:
-            self.gate.wait(5.0)
+            self.gate.wait(self.gate_s)
         time.sleep(self.delay_s)
         self.items.append(item)
 
@@ -233,11 +234,12 @@ class _FedTracker:
         self.queue.put(None)
 
 
-def _tracked_run(n_frames: int, sink: ListSink, sink_queue: int):
+def _tracked_run(n_frames: int, sink: ListSink, sink_queue: int, fed_all: threading.Event | None = None):
     """``n_frames`` glove frames at 100 Hz and a 240 Hz tracker from 1 s before them, through ``TrackerStage(record=True)``.
 
     Before each frame is taken, the tracker's samples up to its time have reached the aligner
-    (as live, where samples arrive between frames), so the run is deterministic.
+    (as live, where samples arrive between frames), so the run is deterministic. ``fed_all``
+    is set once the last frame was handed over.
     """
     import numpy as np
 
@@ -261,6 +263,8 @@ def _tracked_run(n_frames: int, sink: ListSink, sink_queue: int):
             while len(aligner.received) < k and time.monotonic() < deadline:
                 time.sleep(0.0005)
             yield frame
+        if fed_all is not None:
+            fed_all.set()
 
     try:
         report = Pipeline([TrackerStage(aligner, record=True)], [sink], sink_queue=sink_queue).run(fed())
@@ -282,9 +286,11 @@ def test_recorded_tracker_samples_reach_a_recorder_once_each_in_order():
 
 
 def test_a_recorder_that_falls_behind_loses_frames_but_not_tracker_samples():
-    sink = ListSink(delay_s=0.005)
-    glove, poses, report = _tracked_run(200, sink, sink_queue=3)
-    assert report.sink_dropped["ListSink"] > 50  # it fell behind: most frames were dropped
+    # The recorder writes nothing until every frame was handed over: it falls behind on any machine.
+    fed_all = threading.Event()
+    sink = ListSink(gate=fed_all, gate_s=60.0)
+    glove, poses, report = _tracked_run(200, sink, sink_queue=3, fed_all=fed_all)
+    assert report.sink_dropped["ListSink"] > 150  # most frames were dropped
     got = [p for item in sink.items for p in item.tracker_samples]
     first = next(k for k, p in enumerate(poses) if p.host_time_ns >= glove[0].frame_time_ns - 500_000_000)
     # The dropped frames' samples went on with the next frame it wrote: none lost, none twice, in order.
