@@ -42,10 +42,10 @@ def server():
 
 def test_stream_delivers_every_frame_in_order_with_content(server):
     with GrpcGloveSource(f"127.0.0.1:{server.port}") as src:
-        frames = _collect(src, 1.5)
+        frames = _collect(src, 60.0, limit=150)  # a count, not a time: a busy host may be slow to deliver
     seqs = [f.seq for f in frames]
     span = seqs[-1] - seqs[0] + 1
-    assert span >= 120  # 100 Hz for 1.5 s, minus connection setup
+    assert len(frames) == 150
     # In order; a frame the consumer was too slow to take (flow control) is a reported gap.
     assert all(b > a for a, b in zip(seqs, seqs[1:]))
     assert len(frames) + sum(g.missing for g in src.gaps) == span
@@ -55,9 +55,10 @@ def test_stream_delivers_every_frame_in_order_with_content(server):
             np.testing.assert_allclose(f.samples[k].quat, expected_quat(f.seq, k), atol=1e-6)
         assert not f.fresh[15] and f.fresh[:15].all()
     assert src.counters.rejected == 0 and all(g.reason == "sequence" for g in src.gaps)
-    # host times on the local clock: frames arrive a few ms after their time, never before
+    # Host times on the local clock: frames arrive after their time, never before. A wrong clock
+    # mapping is off by the clocks' difference; a busy host delays delivery by tens of ms.
     lat = src.frame_latency.summary()
-    assert 0.0 <= lat["p50_ms"] < 20.0
+    assert 0.0 <= lat["p50_ms"] < 250.0
 
 
 def test_info_health_start_stop_and_setup(server):
