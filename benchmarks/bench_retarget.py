@@ -7,6 +7,9 @@ index, middle and ring, twice each with different pinch postures.
 Systems, side by side in this one process:
 
 - ``mink``: this plugin (fingertip IK with aperture-preserving pinch);
+- ``mink, reseed after the frame``: the same, as ``fsglove teleop`` runs it: the pinch reseed
+  left for ``refine`` after the frame's result (the next frame's warm start; its time is in
+  the row's, since both run per frame);
 - ``joint-copy``: the original software's approach, human joint angles × gains;
 - ``dex-retargeting vector`` / ``dexpilot``: dex-retargeting's optimisers on the same
   generated LEAP URDF and tip links, configured as its own ``leap_hand_right*.yml``
@@ -59,6 +62,7 @@ DEX_LEAP = {"scaling": 1.6, "low_pass_alpha": 0.2}
 """dex-retargeting's own LEAP configs (``configs/teleop/leap_hand_right.yml`` and ``..._dexpilot.yml``)."""
 MORE_SEEDS = (31, 32, 33, 34)
 """Seeds of the extra subjects (free motion and pinch sweeps each), not used while tuning."""
+LIVE = "mink, reseed after the frame"
 MP_TIPS = (4, 8, 12, 16)
 """MediaPipe / OpenPose keypoints of the thumb, index, middle and ring tips (wrist is 0)."""
 
@@ -152,7 +156,14 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
     ref = MinkRetargeter("leap_right", model)
     names = list(ref.hand.tip_sites)
     targets = np.array([[r[n] for n in names] for r in (ref.reference_targets(f) for f in frames)])
-    steppers: dict[str, Callable] = {"mink (this plugin)": lambda f: mink_rt.step(f).positions}
+    live_rt = MinkRetargeter("leap_right", model)
+
+    def live(frame) -> np.ndarray:
+        result = live_rt.step(frame, refine=False)
+        live_rt.refine()
+        return result.positions
+
+    steppers: dict[str, Callable] = {"mink (this plugin)": lambda f: mink_rt.step(f).positions, LIVE: live}
     skipped = ""
     if with_baselines:
         naive = JointCopyRetargeter(mink_rt.hand, model)
@@ -182,16 +193,18 @@ def main(argv: list[str] | None = None) -> int:
     rows, info = run(model, rng.normal(0.0, 1.0, 10), rng, with_baselines=True)
     cohort, _ = run(model, 2.5 * rng.normal(0.0, 1.0, 10), rng, with_baselines=False)
     rows["mink, cohort β ~ N(0, 2.5²)"] = cohort["mink (this plugin)"]
+    rows[f"{LIVE}, cohort"] = cohort[LIVE]
     # One sequence is one draw of where a pinch meets another link: four more subjects, never
     # used to tune the retargeter, give the spread (mean of each figure; penetration: the deepest).
-    more = [run(model, r.normal(0.0, 1.0, 10), r, with_baselines=False)[0]["mink (this plugin)"]
-            for r in (np.random.default_rng(s) for s in MORE_SEEDS)]  # fmt: skip
-    rows[f"mink, {len(more)} more subjects (mean)"] = {
-        **{k: float(np.mean([m[k] for m in more])) for k in KEYS if k != "penetration_mm"},
-        "penetration_mm": max(m["penetration_mm"] for m in more),
-        "gap_curve": [(lo, hi, float(np.mean([m["gap_curve"][i][2] for m in more])), sum(m["gap_curve"][i][3] for m in more))
-                      for i, (lo, hi, _, _) in enumerate(more[0]["gap_curve"])],
-    }  # fmt: skip
+    runs = [run(model, r.normal(0.0, 1.0, 10), r, with_baselines=False)[0] for r in (np.random.default_rng(s) for s in MORE_SEEDS)]
+    for name, label in (("mink (this plugin)", "mink"), (LIVE, LIVE)):
+        more = [r[name] for r in runs]
+        rows[f"{label}, {len(more)} more subjects (mean)"] = {
+            **{k: float(np.mean([m[k] for m in more])) for k in KEYS if k != "penetration_mm"},
+            "penetration_mm": max(m["penetration_mm"] for m in more),
+            "gap_curve": [(lo, hi, float(np.mean([m["gap_curve"][i][2] for m in more])), sum(m["gap_curve"][i][3] for m in more))
+                          for i, (lo, hi, _, _) in enumerate(more[0]["gap_curve"])],
+        }  # fmt: skip
     print(f"LEAP right, {info['frames']} frames (8 s free motion + 6 pinch sweeps), one thread; "
           f"{info['touch_pair_frames']} touching and {info['open_pair_frames']} open (> 25 mm) thumb–finger pair-frames")  # fmt: skip
     head = f"{'system':42s} {'p50':>6s} {'p99':>6s} {'cpu50':>6s} {'cpu99':>6s} {'tip mm':>7s} {'pinch':>6s} {'false':>6s} {'apert':>6s} {'pen mm':>7s}"

@@ -4,9 +4,11 @@ The simulated bus runs in its own process (``fsglove sim-leap``), as a LEAP hand
 would be another device. Glove frames of a simulated user (60 s at 100 Hz by default) are
 handed to ``fsglove teleop``'s own pipeline at their 100 Hz times: HandTracker → mink retargeter →
 the ``leap`` output's safety layer → one Sync Write on the pty, with the telemetry Sync Read
-at 50 Hz on the same bus. Latency runs from the moment a frame is handed over to the end of
-the robot stage (the goal packet's write has returned). The per-stage columns come from the same frames, so a busy
-machine shows up in every column at once.
+at 50 Hz on the same bus; the retargeter's pinch reseed runs after each goal is written, as in
+``fsglove teleop``. Latency runs from the moment a frame is due (its 100 Hz time, whether or not
+the pipeline is ready for it) to the end of the robot stage (the goal packet's write has
+returned). The per-stage columns come from the same frames, so a busy machine shows up in
+every column at once.
 
 With ``--record take.mcap`` the run has ``fsglove teleop``'s sinks too: the status line and the
 recording (in its own process).
@@ -26,7 +28,7 @@ import time
 
 import numpy as np
 
-from fsglove_sdk.cli.teleop_cmd import StatusSink, freeze_startup_heap, teleop_pipeline
+from fsglove_sdk.cli.teleop_cmd import REFINE_WITHIN_S, StatusSink, freeze_startup_heap, teleop_pipeline
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand_stream import HandTracker
 from fsglove_sdk.plugin_api import GROUP_RETARGETERS, GROUP_ROBOT_OUTPUTS
@@ -47,9 +49,9 @@ class _Timed:
     def __getattr__(self, name: str):
         return getattr(self._obj, name)
 
-    def _timed(self, *args):
+    def _timed(self, *args, **kwargs):
         t, c = time.perf_counter_ns(), time.thread_time_ns()
-        out = self._call(*args)
+        out = self._call(*args, **kwargs)
         self.ns.append(time.perf_counter_ns() - t)
         self.cpu_ns.append(time.thread_time_ns() - c)
         self.started.append(t)
@@ -63,7 +65,9 @@ def _paced(frames, rate_hz: float, arrivals: dict[int, int]):
         due = start + k * period
         while (now := time.monotonic_ns()) < due:
             time.sleep(min(0.002, (due - now) / 1e9))
-        arrivals[id(frame)] = time.monotonic_ns()
+        # The frame arrives when it is due, whether or not the pipeline is ready for it: a frame
+        # that waits for the previous one's work counts that wait.
+        arrivals[id(frame)] = int(due)
         yield frame
 
 
@@ -92,6 +96,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--rate", type=float, default=100.0, help="glove frame rate, Hz (default 100)")
     parser.add_argument("--json", help="write the results to this JSON file")
     parser.add_argument("--record", help="also run fsglove teleop's sinks: the status line and --record into this .mcap")
+    parser.add_argument("--reseed", choices=("after", "inline"), default="after",
+                        help="the pinch reseed after the goal is written (fsglove teleop, default) or inside the retargeter's step")
     args = parser.parse_args(argv)
 
     from fsglove_exporters.simdata import simulate_glove_frames
@@ -144,9 +150,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 if not record.wait_ready(60.0):
                     raise SystemExit(f"bench_teleop: the recording process did not start ({record.errors})")
                 sinks = [StatusSink(output, open(os.devnull, "w")), record]
+            pipeline = teleop_pipeline(tracker, retargeter, command, sinks, arrival_ns=lambda f: arrivals[id(f)],
+                                       refine_within_s=REFINE_WITHIN_S if args.reseed == "after" else None)  # fmt: skip
             freeze_startup_heap()  # as fsglove teleop does, before the watchdog is armed
             output.start()
-            pipeline = teleop_pipeline(tracker, retargeter, command, sinks, arrival_ns=lambda f: arrivals[id(f)])
             pipeline.stages.insert(0, _Begin())
             pipeline.stages.append(_AfterCommand())
             gc_pauses = _GcPauses()
@@ -184,6 +191,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     print(f"bus: {bus['goal_writes']} goal writes, {bus['reads_ok']} telemetry reads, {bus['status_corrupt']} corrupt / "
           f"{bus['status_missing']} missing status packets, {bus['reads_dropped']} reads dropped for a goal; "
           f"watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
+    where = f"after each goal, within {REFINE_WITHIN_S * 1e3:g} ms of the frame's arrival" if args.reseed == "after" else "inside the step"
+    print(f"pinch reseeds ({where}): "
+          f"{retargeter.reseed_tries} tried, {retargeter.reseeded} kept, {retargeter.refines_cut} cut by the deadline")  # fmt: skip
     if args.record:
         print(f"sinks: dropped {report.sink_dropped}, errors {report.sink_errors or 'none'}")
     gc_counts = {g: gc_pauses.summary(g) for g in range(3)}
@@ -192,6 +202,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     rest = rows["everything but the retargeter"]
     result = {
         "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration, "record": bool(args.record),
+        "reseed": args.reseed,
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
         "retarget_p99_ms": rows["retarget (mink)"][1], "retarget_cpu_p50_ms": cpu["retarget (mink)"][0],
@@ -206,6 +217,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "telemetry_reads": bus["reads_ok"], "telemetry_reads_dropped": bus["reads_dropped"], "gc_collections": {str(g): n for g, (n, _) in gc_counts.items()},
         "gc_longest_ms": max(mx for _, mx in gc_counts.values()),
         "watchdog": bus["watchdog"], "goal_writes": bus["goal_writes"],
+        "reseed_tries": retargeter.reseed_tries, "reseeded": retargeter.reseeded, "refines_cut": retargeter.refines_cut,
         "load_average": loadavg[0], "target_p99_ms": 5.0, "target_met": total[1] <= 5.0,
     }  # fmt: skip
     if args.json:

@@ -7,7 +7,10 @@
                      → [robot output]
 
 A stage is any object with ``name`` and ``step(item) -> item | None`` (``None``
-drops the item for the stages after it); it fills in a ``LiveFrame``. A sink is any
+drops the item for the stages after it); it fills in a ``LiveFrame``. A stage with
+``after_frame(item)`` has it called once the frame is done (its latency stamped, the
+sinks fed) and before the next is taken: work that must not delay the frame's output,
+e.g. the retargeter's refinement. A sink is any
 object with ``write(item)`` and ``close()``; it gets its own thread behind a
 bounded drop-oldest queue, so a slow sink never holds back the stages or the other
 sinks, and what it missed is counted. The pipeline owns those threads and their
@@ -163,17 +166,38 @@ class RetargetStage:
 
     A retargeter with ``step`` (the mink one) gives its full result (positions and
     diagnostics); any other ``Retargeter`` gives its joint mapping (``retarget``).
+
+    With ``refine_within_s`` set, a retargeter that has ``refine`` (the mink one) leaves its
+    refinement (``step(hand, refine=False)``) until the frame is done (``after_frame``), up to
+    that long after the frame's serial arrival, so the next frame is not held up: the robot
+    gets each frame's own solve as soon as it is found, and the refinement is the next
+    frame's warm start. Such a retargeter's ``prepare`` (if any) runs here, before the first
+    frame.
     """
 
     name = "retarget"
 
-    def __init__(self, retargeter: Any) -> None:
+    def __init__(self, retargeter: Any, refine_within_s: float | None = None) -> None:
+        if refine_within_s is not None and not refine_within_s > 0:
+            raise ValueError(f"RetargetStage: refine_within_s must be > 0, got {refine_within_s}")
         self.retargeter = retargeter
-        self._retarget = getattr(retargeter, "step", None) or retargeter.retarget
+        self._refine = getattr(retargeter, "refine", None) if refine_within_s is not None else None
+        self._refine_ns = int((refine_within_s or 0) * 1e9)
+        if self._refine is not None and hasattr(retargeter, "prepare"):
+            retargeter.prepare()
+        step = getattr(retargeter, "step", None)
+        if self._refine is not None:
+            self._retarget = lambda hand: step(hand, refine=False)
+        else:
+            self._retarget = step or retargeter.retarget
 
     def step(self, item: LiveFrame) -> LiveFrame:
         item.robot = self._retarget(item.hand)
         return item
+
+    def after_frame(self, item: LiveFrame) -> None:
+        if self._refine is not None:
+            self._refine(item.arrival_ns + self._refine_ns)
 
 
 class RobotStage:
@@ -504,6 +528,7 @@ class Pipeline:
             seen[base] = seen.get(base, 0) + 1
             names.append(base if seen[base] == 1 else f"{base}#{seen[base]}")
         threads = [_SinkThread(sink, name, self.sink_queue) for sink, name in zip(self.sinks, names)]
+        after_frame = [s.after_frame for s in self.stages if hasattr(s, "after_frame")]
         latencies: list[tuple[int, int, int]] = []
         start = time.monotonic()
         end = None if self.deadline_s is None else start + self.deadline_s
@@ -540,6 +565,8 @@ class Pipeline:
                     if (self.stop is not None and self.stop(item)) or report.frames_out == self.max_frames:
                         report.ended_by = "stop"
                         break
+                    for after in after_frame:
+                        after(item)
                 if end is not None and time.monotonic() > end:
                     report.ended_by = "deadline"
                     break

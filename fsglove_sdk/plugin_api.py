@@ -154,7 +154,13 @@ class Exporter(Plugin):
 
 
 class Retargeter(Plugin):
-    """Maps a calibrated hand frame onto a robot hand's joint positions."""
+    """Maps a calibrated hand frame onto a robot hand's joint positions.
+
+    A retargeter with slow work that can wait until the frame's command has gone out (live,
+    ``pipeline.RetargetStage(refine_within_s=...)``) also offers ``step(frame, refine=False)``,
+    ``refine(deadline_ns)`` (that work, no later than ``deadline_ns`` on ``time.monotonic_ns``)
+    and optionally ``prepare()`` (what its first frames would otherwise solve), as the mink one does.
+    """
 
     @abc.abstractmethod
     def joint_names(self) -> list[str]:

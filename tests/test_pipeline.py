@@ -218,6 +218,60 @@ def test_robot_stage_commands_each_retargeted_frame_with_its_time_and_latency_en
     assert (report.input_latency_ns >= 7_000_000).all()
 
 
+class _Refining:
+    """A retargeter with a deferred refinement: logs each call with the monotonic time it was made."""
+
+    def __init__(self, log: list) -> None:
+        self.log = log
+        self.prepared = 0
+
+    def prepare(self) -> None:
+        self.prepared += 1
+
+    def step(self, hand, refine: bool = True):
+        self.log.append(("step", refine, time.monotonic_ns()))
+        return {"j0": 1.0}
+
+    def refine(self, deadline_ns: int) -> None:
+        self.log.append(("refine", deadline_ns, time.monotonic_ns()))
+
+
+def test_a_deferred_refinement_runs_after_the_goal_is_written_and_before_the_next_frame():
+    log: list = []
+    rt = _Refining(log)
+    out = CommandLog()
+    given = frames(4)
+    arrivals = {id(f): time.monotonic_ns() for f in given}
+    taken: list = []
+
+    def source():
+        for f in given:
+            taken.append(time.monotonic_ns())
+            yield f
+
+    stage = RetargetStage(rt, refine_within_s=0.006)
+    assert rt.prepared == 1, "a stage that defers the refinement prepares the retargeter before the first frame"
+    report = Pipeline([stage, RobotStage(out)], arrival_ns=lambda f: arrivals[id(f)]).run(source())
+    assert [e[:2] for e in log[::2]] == [("step", False)] * 4 and [e[0] for e in log[1::2]] == ["refine"] * 4
+    done = report.latency_ns + [arrivals[id(f)] for f in given]
+    for k, f in enumerate(given):
+        _, deadline, refined_at = log[2 * k + 1]
+        assert deadline == arrivals[id(f)] + 6_000_000
+        assert refined_at >= done[k], "the frame's latency ends before its refinement"
+        if k + 1 < len(given):
+            assert taken[k + 1] >= refined_at, "the next frame is taken after it"
+    assert len(out.commands) == 4
+    with pytest.raises(ValueError, match="refine_within_s"):
+        RetargetStage(rt, refine_within_s=0.0)
+
+
+def test_without_a_deferral_the_retargeter_refines_inside_its_step():
+    log: list = []
+    rt = _Refining(log)
+    Pipeline([RetargetStage(rt)]).run(frames(3))
+    assert [e[:2] for e in log] == [("step", True)] * 3 and rt.prepared == 0
+
+
 class _FedTracker:
     """A tracker whose poses are handed to it as the glove frames go by (the ``Tracker`` interface)."""
 

@@ -81,6 +81,10 @@ def robot_output_class(robot: str, name: str | None) -> Any:
 RECORD_READY_S = 60.0
 """How long ``--record``'s process may take to start (imports on a busy machine), s."""
 
+REFINE_WITHIN_S = 0.006
+"""How long after a frame's serial arrival the retargeter's refinement may run, s: it runs once
+the frame's goal is written, and a 100 Hz glove's next frame arrives 10 ms after this one."""
+
 STATUS_EVERY_S = 2.0
 """How often the status line is printed while teleoperating, s."""
 
@@ -120,14 +124,17 @@ def status_line(frames: int, latency_ns: np.ndarray, output: Any) -> str:
 
 
 def teleop_pipeline(tracker: Any, retargeter: Any, output: Any, sinks: Sequence[Any] = (), max_frames: int = 0,
-                    max_age_s: float | None = None, arrival_ns: Callable[[Any], int] | None = None) -> Pipeline:  # fmt: skip
+                    max_age_s: float | None = None, arrival_ns: Callable[[Any], int] | None = None,
+                    refine_within_s: float | None = REFINE_WITHIN_S) -> Pipeline:  # fmt: skip
     """The live pipeline of ``teleop``: ``HandTracker`` → retargeter → robot output, then ``sinks``.
 
     The robot command is a stage, so each frame is calibrated, retargeted and written to the
-    bus before the next is taken; recording and status are sinks in their own threads.
+    bus before the next is taken; the retargeter's refinement (the mink pinch reseed) runs
+    after the goal is written, within ``refine_within_s`` of the frame's arrival (``None``: in
+    the retargeter's step, before the goal); recording and status are sinks in their own threads.
     Frames older than ``max_age_s`` when taken are skipped (``None``: every frame).
     """
-    stages = [HandStage(tracker), RetargetStage(retargeter), RobotStage(output)]
+    stages = [HandStage(tracker), RetargetStage(retargeter, refine_within_s=refine_within_s), RobotStage(output)]
     return Pipeline(stages, sinks, max_frames=max_frames or None, max_age_s=max_age_s, arrival_ns=arrival_ns or arrival_time_ns)
 
 
@@ -218,13 +225,14 @@ def run(args: argparse.Namespace) -> int:
                 raise
             handed_over = False
             try:
+                # Built before the source opens: the retargeter's preparation takes a while.
+                pipeline = teleop_pipeline(tracker, retargeter, output, sinks, args.frames, args.max_age or None)
                 with open_source(args.source) as source:
                     frames = iter(source.frames())
                     # The watchdog starts with the output: start it once frames flow, not while the source opens.
                     first = next(frames, None)
                     if first is None:
                         raise CommandFailed(f"--source {args.source}: ended before its first frame")
-                    pipeline = teleop_pipeline(tracker, retargeter, output, sinks, args.frames, args.max_age or None)
                     freeze_startup_heap()  # before the watchdog is armed: the collection takes a while
                     try:
                         try:

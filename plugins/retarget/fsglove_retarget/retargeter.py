@@ -17,10 +17,15 @@ keeps every pad pair from interpenetrating. A few differential-IK iterations
 follow (fingertip ``TipPositionTask``, ``JointPostureTask``, joint and step limits;
 ``ik.DiffIK`` solves the QP ``mink.solve_ik`` would pose), warm started from the
 previous frame.
+
+Live use: ``step(frame, refine=False)`` leaves the pinch reseed (the slow part of a
+frame, a second solve) for ``refine``, which a live loop calls once the frame's command
+has gone out; what it finds is the next frame's warm start.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -282,6 +287,9 @@ class MinkRetargeter(Retargeter):
         """Frames where a pinch ended off its gap and was solved again from its seed."""
         self.reseeded = 0
         """Of those, the frames that kept the second solve."""
+        self.refines_cut = 0
+        """Deferred reseeds (``refine``) that their deadline cut short or skipped."""
+        self._pending: tuple[np.ndarray, list[mink.Task], dict[str, float], dict[str, float]] | None = None
         self.relaxed_steps = 0
         """IK steps whose collision rows could not all push interpenetrating pairs apart, solved
         again asking only that none goes deeper."""
@@ -422,9 +430,14 @@ class MinkRetargeter(Retargeter):
         return robot_metrics(self.hand, positions, human_gap_m, ("index", "middle", "ring"), targets,
                              self.options.aperture_scale)  # fmt: skip
 
-    def step(self, frame: Any) -> RetargetResult:
-        """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged)."""
+    def step(self, frame: Any, refine: bool = True) -> RetargetResult:
+        """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged).
+
+        With ``refine=False`` a pinch reseed the frame needs is not solved here but left for
+        ``refine`` (until the next ``step``): the result comes from the frame's own solve.
+        """
         t_ns = int(getattr(frame, "frame_time_ns", 0) or 0)
+        self._pending = None
         try:
             kp = np.asarray(frame.keypoints, dtype=float)
             finite = kp.shape == (21, 3) and np.isfinite(kp).all()
@@ -458,8 +471,10 @@ class MinkRetargeter(Retargeter):
         start = data.qpos.copy()
         try:
             self._solve(tasks, self.options.iterations)
-            if self.options.reseed_pinch:
+            if self.options.reseed_pinch and refine:
                 self._reseed(start, tasks, weights, distances)
+            elif self.options.reseed_pinch:
+                self._pending = (start, tasks, weights, distances)
         except mink.NoSolutionFound:
             ok = False
             self.solver_failures += 1
@@ -479,10 +494,42 @@ class MinkRetargeter(Retargeter):
                                    pad_gaps)  # fmt: skip
         return RetargetResult(t_ns, self.hand.joint_names, q.copy(), self._hardware(q), targets, diag)
 
-    def _solve(self, tasks: list[mink.Task], iterations: int) -> None:
-        """Up to ``iterations`` IK steps from the current configuration, with every limit."""
+    def prepare(self) -> None:
+        """Solve now what the first pinch of each finger would otherwise solve on its frame.
+
+        That is the finger's contact seed, up to ``SEED_ITERATIONS`` IK iterations (0.1–0.5 s).
+        A live loop calls this before its first frame.
+        """
+        if self.options.reseed_pinch:
+            for f in self._pinch_fingers:
+                self._seed(f)
+
+    def refine(self, deadline_ns: int | None = None) -> None:
+        """Solve the pinch reseed the last ``step(frame, refine=False)`` left, from where that frame ended.
+
+        What it keeps becomes the next frame's warm start; the result already returned is not
+        changed. Past ``deadline_ns`` (``time.monotonic_ns`` clock) no new IK iteration starts, so
+        the next frame is not held up; a reseed cut short is kept only if it still landed nearer.
+        """
+        if self._pending is None:
+            return
+        start, tasks, weights, distances = self._pending
+        self._pending = None
+        try:
+            self._reseed(start, tasks, weights, distances, deadline_ns)
+        except mink.NoSolutionFound:
+            self.solver_failures += 1
+            self._conf.update(self.hand.qpos_from_named(self._last))
+
+    def _solve(self, tasks: list[mink.Task], iterations: int, deadline_ns: int | None = None) -> bool:
+        """Up to ``iterations`` IK steps from the current configuration, with every limit.
+
+        No step starts after ``deadline_ns`` (``time.monotonic_ns``); False when none could.
+        """
         data = self._conf.data
-        for _ in range(iterations):
+        for k in range(iterations):
+            if deadline_ns is not None and time.monotonic_ns() > deadline_ns:
+                return k > 0
             rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
             G = np.vstack([c.G for c in rows]) if rows else None
             h = np.concatenate([c.h for c in rows]) if rows else None
@@ -499,8 +546,10 @@ class MinkRetargeter(Retargeter):
             self._conf.update(data.qpos + dq)
             if np.abs(dq).max() < self.options.converged_rad:
                 break
+        return True
 
-    def _reseed(self, start: np.ndarray, tasks: list[mink.Task], weights: Mapping[str, float], distances: Mapping[str, float]) -> None:
+    def _reseed(self, start: np.ndarray, tasks: list[mink.Task], weights: Mapping[str, float], distances: Mapping[str, float],
+                deadline_ns: int | None = None) -> None:  # fmt: skip
         """Solve again toward a pinch's seed posture where the frame's solve (from qpos ``start``) left that pinch off its gap.
 
         A differential IK only slides along a surface: a thumb that met the finger's middle link
@@ -519,6 +568,9 @@ class MinkRetargeter(Retargeter):
             seed = self._seed(f)
             if seed is None:
                 continue
+            if deadline_ns is not None and time.monotonic_ns() > deadline_ns:
+                self.refines_cut += 1
+                return
             self.reseed_tries += 1
             first = data.qpos.copy()
             # From where the frame started, toward the seed by a bounded step: a stuck pinch comes
@@ -528,7 +580,11 @@ class MinkRetargeter(Retargeter):
             q[joints] += np.clip(seed[joints] - start[joints], -self.options.reseed_step_rad, self.options.reseed_step_rad)
             self._conf.update(q)
             self._aim(tasks, distances)
-            self._solve(tasks, self.options.iterations)
+            if not self._solve(tasks, self.options.iterations, deadline_ns):
+                self.refines_cut += 1
+                self._conf.update(first)
+                self._aim(tasks, distances)
+                return
             self._pairs.update(self._conf)
             after = abs(float(self._pairs.gap[k]) - want)
             deep = self._collisions is not None and self._collisions.deepest_m(data) < -SEED_MAX_DEPTH_M

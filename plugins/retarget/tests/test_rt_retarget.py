@@ -148,14 +148,11 @@ def test_human_keypoints_share_the_robot_frame(leap_right: MinkRetargeter, right
         assert cos > 0.95, f"{f}: human finger at {np.degrees(np.arccos(cos)):.0f}° from the robot's"
 
 
-def test_a_pinch_that_meets_the_fingers_middle_link_first_closes() -> None:
-    # The left LEAP's thumb meets the middle finger's DIP link before its pad on this sweep. Aimed
-    # cap to cap, the plain solve rested there 3.7 mm short (FingerCollisionLimit); aimed at the
-    # pads' own gap it closes, and with the released finger and pinch seeds it closes without
-    # a pad deeper than 2 mm in another finger or a jump.
+@pytest.fixture(scope="module")
+def stuck_middle_pinch():
+    """The left LEAP's thumb meets the middle finger's DIP link before its pad on this sweep:
+    (model, hand frames, mask of the frames where the human pulps touch)."""
     from fsglove_sdk.sim.pinch import pinch_pose
-
-    from fsglove_retarget.collision import FingerCollisionLimit
 
     model = load_hand_model("left")
     betas = np.zeros(10)
@@ -164,26 +161,70 @@ def test_a_pinch_that_meets_the_fingers_middle_link_first_closes() -> None:
     pinch = pinch_pose(model, betas, "middle", rng)
     poses = pinch_sweep(pinch, np.zeros_like(pinch))
     human = true_pulp_gaps(model, betas, poses, ("middle",))[:, 0]
-    frames = hand_frames(model, betas, poses)
     touching = human < 0.001
     assert touching.sum() > 15
+    return model, hand_frames(model, betas, poses), touching
 
-    def run(options: RetargetOptions) -> tuple[MinkRetargeter, np.ndarray, float]:
-        rt = MinkRetargeter("leap_left", model, options)
-        collisions = FingerCollisionLimit(rt.hand, [("thumb", f) for f in ("index", "middle", "ring")])
-        q, deepest = [], 0.0
-        for frame in frames:
-            q.append(rt.step(frame).positions)
-            deepest = min(deepest, float(collisions.distances(rt._conf.data).min()))
-        return rt, np.array(q), deepest
 
-    plain_rt, plain_q, _ = run(RetargetOptions(reseed_pinch=False, finger_release=0.0, finger_share=1.0))
+def _run_left(model, frames, options: RetargetOptions, deferred: bool = False) -> tuple[MinkRetargeter, np.ndarray, float]:
+    """Positions (T, J) of each frame and the deepest pad in another finger (m); ``deferred``: as teleop runs it."""
+    from fsglove_retarget.collision import FingerCollisionLimit
+
+    rt = MinkRetargeter("leap_left", model, options)
+    collisions = FingerCollisionLimit(rt.hand, [("thumb", f) for f in ("index", "middle", "ring")])
+    q, deepest = [], 0.0
+    for frame in frames:
+        q.append(rt.step(frame, refine=not deferred).positions)
+        deepest = min(deepest, float(collisions.distances(rt._conf.data).min()))
+        if deferred:
+            rt.refine()
+    return rt, np.array(q), deepest
+
+
+def test_a_pinch_that_meets_the_fingers_middle_link_first_closes(stuck_middle_pinch) -> None:
+    # Aimed cap to cap, the plain solve rested on the middle finger's DIP link 3.7 mm short
+    # (FingerCollisionLimit); aimed at the pads' own gap it closes, and with the released finger
+    # and pinch seeds it closes without a pad deeper than 2 mm in another finger or a jump.
+    model, frames, touching = stuck_middle_pinch
+    plain_rt, plain_q, _ = _run_left(model, frames, RetargetOptions(reseed_pinch=False, finger_release=0.0, finger_share=1.0))
     plain = commanded_kinematics(plain_rt.hand, plain_q, ("middle",))["pad_gap"][:, 0]
     assert np.median(plain[touching]) <= PINCH_SUCCESS_M, np.round(plain[touching] * 1e3, 1)
 
-    rt, q, deepest = run(RetargetOptions())
+    rt, q, deepest = _run_left(model, frames, RetargetOptions())
     gap = commanded_kinematics(rt.hand, q, ("middle",))["pad_gap"][:, 0]
     assert np.mean(gap[touching] <= PINCH_SUCCESS_M) >= 0.9, np.round(gap[touching] * 1e3, 1)
     assert rt.reseeded > 0 and rt.reseed_tries >= rt.reseeded
     assert deepest > -0.002, "no pad deeper than 2 mm in another finger"
     assert np.abs(np.diff(q, axis=0)).max() < 0.5, "the seed is approached in bounded steps, not one jump"
+
+
+def test_a_reseed_left_for_after_the_frame_still_closes_the_pinch(stuck_middle_pinch) -> None:
+    # Teleop's order: each frame's result comes from its own solve; the reseed runs after the
+    # goal went out (``refine``) and is the next frame's warm start.
+    model, frames, touching = stuck_middle_pinch
+    rt, q, deepest = _run_left(model, frames, RetargetOptions(), deferred=True)
+    gap = commanded_kinematics(rt.hand, q, ("middle",))["pad_gap"][:, 0]
+    assert rt.reseeded > 0 and rt.refines_cut == 0
+    assert np.mean(gap[touching] <= PINCH_SUCCESS_M) >= 0.9, np.round(gap[touching] * 1e3, 1)
+    assert deepest > -0.002, "no pad deeper than 2 mm in another finger"
+    assert np.abs(np.diff(q, axis=0)).max() < 0.5
+
+
+def test_a_deferred_reseed_is_not_in_the_frames_result_and_respects_its_deadline(stuck_middle_pinch) -> None:
+    import time
+
+    model, frames, touching = stuck_middle_pinch
+    first = int(np.argmax(touching))
+    deferred = MinkRetargeter("leap_left", model)
+    plain = MinkRetargeter("leap_left", model, RetargetOptions(reseed_pinch=False))
+    for frame in frames[: first + 1]:
+        # Same state on both as long as no reseed was kept: the frame's result is its own solve.
+        a, b = deferred.step(frame, refine=False), plain.step(frame)
+        np.testing.assert_array_equal(a.positions, b.positions)
+        tries = deferred.reseed_tries
+        deferred.refine(time.monotonic_ns() - 1)  # a deadline already past: no IK step starts
+        assert deferred.reseed_tries == tries
+        np.testing.assert_array_equal(deferred._conf.data.qpos, plain._conf.data.qpos)
+    assert deferred.refines_cut > 0, "the sweep's touching frames had a reseed pending"
+    deferred.refine()  # a refine cut short still consumed what was pending
+    assert deferred.reseed_tries == 0
