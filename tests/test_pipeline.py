@@ -265,6 +265,30 @@ def test_a_deferred_refinement_runs_after_the_goal_is_written_and_before_the_nex
         RetargetStage(rt, refine_within_s=0.0)
 
 
+def test_teleop_writes_each_goal_before_the_retargeter_refines():
+    from fsglove_sdk.cli.teleop_cmd import REFINE_WITHIN_S, teleop_pipeline
+
+    log: list = []
+
+    class Tracker:
+        def process(self, glove, tracker_pose=None):
+            return glove.seq
+
+    class Output:
+        def command(self, joints, time_ns: int) -> None:
+            log.append(("command", time_ns, time.monotonic_ns()))
+
+    rt = _Refining(log)
+    given = frames(3)
+    report = teleop_pipeline(Tracker(), rt, Output()).run(given)
+    assert report.frames_out == 3 and rt.prepared == 1
+    assert [e[0] for e in log] == ["step", "command", "refine"] * 3
+    for k, f in enumerate(given):
+        step, command, refine = log[3 * k : 3 * k + 3]
+        assert step[1] is False and command[1] == f.frame_time_ns
+        assert refine[1] == arrival_time_ns(f) + round(REFINE_WITHIN_S * 1e9)
+
+
 def test_without_a_deferral_the_retargeter_refines_inside_its_step():
     log: list = []
     rt = _Refining(log)
