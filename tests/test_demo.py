@@ -51,11 +51,16 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     # busy machine; reported, not asserted. Aperture 4.4-5.3 mm measured idle, 7.0 busy.
     robot = s["leap_robot"]
     assert robot["aperture_err_mm_vs_stream"] < 10.0 and robot["false_close"] <= 0.1, robot
-    # Near contact the robot's pads follow: per stream-gap bin under 10 mm, the median pad gap is
-    # within 3 mm past the bin (a robot that holds pinches open, or snaps them shut, fails).
-    near = [(lo, hi, gap, n) for lo, hi, gap, n in robot["gap_curve_vs_stream"] if hi <= 10.0 and n >= 10]
-    assert sum(n for *_, n in near) >= 50, robot["gap_curve_vs_stream"]
-    assert all(lo - 3.0 <= gap <= hi + 3.0 for lo, hi, gap, _ in near), robot["gap_curve_vs_stream"]
+    # The robot's pads follow the stream's gap, per stream-gap bin (median pad gap): under 10 mm at
+    # most 3 mm past the bin (a robot that holds pinches open fails), and up to 20 mm at most 5 mm
+    # short of it (one that snaps them shut fails: the old retargeter gave 0.0-2.0 mm for 0-30 mm).
+    # A busy machine's skipped frames leave the robot behind an opening pinch: 1.1 mm in the
+    # 5-10 mm bin was measured beside two busy processes.
+    curve = robot["gap_curve_vs_stream"]
+    near = [(lo, hi, gap, n) for lo, hi, gap, n in curve if hi <= 10.0 and n >= 10]
+    assert sum(n for *_, n in near) >= 50, curve
+    assert all(gap <= hi + 3.0 for lo, hi, gap, _ in near), curve
+    assert all(gap >= lo - 5.0 for lo, hi, gap, n in curve if hi <= 20.0 and n >= 10), curve
     assert s["wrist_error_median_mm"] < 5.0, s
     # The tracker offset is found with confidence and near the truth (0: the tracker stamps the true
     # instant on the host's clock, as the glove's frame times are), and so is the client's clock estimate.

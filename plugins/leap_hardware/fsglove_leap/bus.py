@@ -118,15 +118,20 @@ class DynamixelBus:
             raise LeapBusError(f"{self.port_name}: baud rate {self.baudrate} is not one Dynamixel servos support")
         self.is_open = True
 
-    def ping_all(self, attempts: int = 5) -> dict[int, int]:
-        """Ping every servo (``attempts`` tries each); servo id → model number. ``LeapBusError`` naming the IDs that never answered.
+    def ping_all(self, attempts: int = 5, min_s: float = 0.5) -> dict[int, int]:
+        """Ping every servo; servo id → model number. ``LeapBusError`` naming the IDs that never answered.
 
         A status packet seen after its timeout (a busy host) costs a try, not the servo: only an ID
-        silent in every try is missing (at ~35 ms a try, a missing ID costs about 0.2 s).
+        silent in every try is missing. The tries go on for at least ``attempts`` rounds and
+        ``min_s`` seconds: with a low latency timer a try lasts a few ms, which a busy host can
+        miss five times in a row. A missing ID costs about 0.5 s.
         """
         models: dict[int, int] = {}
         missing = list(self.ids)
-        for _ in range(attempts):
+        end = time.monotonic() + min_s
+        tries = 0
+        while missing and (tries < attempts or time.monotonic() < end):
+            tries += 1
             for i in list(missing):
                 try:
                     model, result, _ = self._ph.ping(self._port, i)
