@@ -6,9 +6,10 @@ handed to ``fsglove teleop``'s own pipeline at their 100 Hz times: HandTracker �
 the ``leap`` output's safety layer → one Sync Write on the pty, with the telemetry Sync Read
 at 50 Hz on the same bus; the retargeter's pinch reseed runs after each goal is written, as in
 ``fsglove teleop``. Latency runs from the moment a frame is due (its 100 Hz time, whether or not
-the pipeline is ready for it) to the end of the robot stage (the goal packet's write has
-returned). The per-stage columns come from the same frames, so a busy machine shows up in
-every column at once.
+the pipeline is ready for it) to the goal packet's write having returned (the output's
+``RobotCommand.time_ns``); "end of stages" runs on to the robot stage's return, which on every
+other frame includes the telemetry request sent behind the goal. The per-stage columns come
+from the same frames, so a busy machine shows up in every column at once.
 
 With ``--record take.mcap`` the run has ``fsglove teleop``'s sinks too: the status line and the
 recording (in its own process).
@@ -50,9 +51,9 @@ class _Timed:
         return getattr(self._obj, name)
 
     def _timed(self, *args, **kwargs):
-        t, c = time.perf_counter_ns(), time.thread_time_ns()
+        t, c = time.monotonic_ns(), time.thread_time_ns()
         out = self._call(*args, **kwargs)
-        self.ns.append(time.perf_counter_ns() - t)
+        self.ns.append(time.monotonic_ns() - t)
         self.cpu_ns.append(time.thread_time_ns() - c)
         self.started.append(t)
         return out
@@ -114,6 +115,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         command = _Timed(output, "command")
         arrivals: dict[int, int] = {}
         write_ns: list[int] = []
+        goal_ns: list[int] = []
         frame_cpu_ns: list[int] = []
         cpu_start = [0]
 
@@ -127,13 +129,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 return item
 
         class _AfterCommand:
-            """Time from the command's start to its goal packet written (none once the watchdog switched torque off)."""
+            """From the command's start, and from the frame's arrival, to its goal packet written (none once torque is off)."""
 
             name = "write"
 
             def step(self, item):
-                if output.last_goal_write_ns >= command.started[-1]:
-                    write_ns.append(output.last_goal_write_ns - command.started[-1])
+                written = item.robot_command.time_ns if item.robot_command is not None else 0
+                if written >= command.started[-1]:
+                    write_ns.append(written - command.started[-1])
+                    goal_ns.append(written - item.arrival_ns)
                 frame_cpu_ns.append(time.thread_time_ns() - cpu_start[0])
                 return item
 
@@ -172,14 +176,17 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
 
     # Every frame passes every stage (no max age here), so the per-call lists line up with the frames.
-    rest_wall = (report.latency_ns - np.asarray(retargeter.ns)).tolist()
+    if len(goal_ns) != len(retargeter.ns):
+        raise SystemExit(f"bench_teleop: {len(retargeter.ns) - len(goal_ns)} frames wrote no goal (watchdog: {bus['watchdog']}, torque {bus['torque']})")
+    rest_wall = (np.asarray(goal_ns) - np.asarray(retargeter.ns)).tolist()
     rest_cpu = (np.asarray(frame_cpu_ns) - np.asarray(retargeter.cpu_ns)).tolist()
     cpu = {"tracker (HandTracker.process)": pct(tracker.cpu_ns), "retarget (mink)": pct(retargeter.cpu_ns),
            "safety + sync write + 50 Hz read": pct(command.cpu_ns), "everything but the retargeter": pct(rest_cpu),
-           "frame arrival → goal written": pct(frame_cpu_ns)}  # fmt: skip
+           "frame arrival → end of stages": pct(frame_cpu_ns)}  # fmt: skip
     rows = {"tracker (HandTracker.process)": pct(tracker.ns), "retarget (mink)": pct(retargeter.ns),
             "safety + sync write": pct(write_ns), "safety + sync write + 50 Hz read": pct(command.ns),
-            "everything but the retargeter": pct(rest_wall), "frame arrival → goal written": pct(report.latency_ns.tolist())}  # fmt: skip
+            "everything but the retargeter": pct(rest_wall), "frame arrival → goal written": pct(goal_ns),
+            "frame arrival → end of stages": pct(report.latency_ns.tolist())}  # fmt: skip
     loadavg = os.getloadavg()
     print(f"bench_teleop: {report.frames_out} frames at {args.rate:g} Hz over {args.duration:g} s, simulated LEAP bus in its own process, "
           f"load average {loadavg[0]:.1f} (1 min) / {loadavg[1]:.1f} (5 min) on {os.cpu_count()} CPUs")  # fmt: skip
@@ -199,11 +206,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     gc_counts = {g: gc_pauses.summary(g) for g in range(3)}
     print("garbage collections during the run: " + ", ".join(f"gen {g} {n} (longest {mx:.2f} ms)" for g, (n, mx) in gc_counts.items()))
     total = rows["frame arrival → goal written"]
+    stages = rows["frame arrival → end of stages"]
     rest = rows["everything but the retargeter"]
     result = {
         "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration, "record": bool(args.record),
         "reseed": args.reseed,
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
+        "frame_to_stages_end_p50_ms": stages[0], "frame_to_stages_end_p99_ms": stages[1],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],
         "retarget_p99_ms": rows["retarget (mink)"][1], "retarget_cpu_p50_ms": cpu["retarget (mink)"][0],
         "retarget_cpu_p99_ms": cpu["retarget (mink)"][1],
@@ -212,8 +221,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "write_p50_ms": rows["safety + sync write"][0], "write_p99_ms": rows["safety + sync write"][1],
         "command_p50_ms": rows["safety + sync write + 50 Hz read"][0], "command_p99_ms": rows["safety + sync write + 50 Hz read"][1],
         "command_cpu_p50_ms": cpu["safety + sync write + 50 Hz read"][0], "command_cpu_p99_ms": cpu["safety + sync write + 50 Hz read"][1],
-        "frame_to_goal_cpu_p50_ms": cpu["frame arrival → goal written"][0],
-        "frame_to_goal_cpu_p99_ms": cpu["frame arrival → goal written"][1],
+        "stages_cpu_p50_ms": cpu["frame arrival → end of stages"][0],
+        "stages_cpu_p99_ms": cpu["frame arrival → end of stages"][1],
         "telemetry_reads": bus["reads_ok"], "telemetry_reads_dropped": bus["reads_dropped"], "gc_collections": {str(g): n for g, (n, _) in gc_counts.items()},
         "gc_longest_ms": max(mx for _, mx in gc_counts.values()),
         "watchdog": bus["watchdog"], "goal_writes": bus["goal_writes"],
