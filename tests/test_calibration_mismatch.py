@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from fsglove_sdk.calibration.calibrate import CalibrationLimits, calibrate, diagnose_pose_calibration
-from fsglove_sdk.calibration.pose_solver import PoseCalibration, PoseSolverOptions
+from fsglove_sdk.calibration.calibrate import diagnose_pose_calibration
+from fsglove_sdk.calibration.pose_solver import PoseCalibration
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.anatomy import model_joint_frames
@@ -135,18 +135,3 @@ def test_mismatch_cohort_small(model):
     assert np.isfinite(ours).all() and np.isfinite(three).all()
     assert ours.mean() < three.mean()
     assert ours.mean() < 6.5  # measured ~5 on the 20-subject run (README)
-
-
-def test_the_mcp_twist_prior_leaves_room_for_a_users_coupled_twist(model):
-    """Subjects whose MCPs twist with bend and spread: the default prior beats the old 2.5° one on every subject."""
-    keep_all = CalibrationLimits(hold_residual_deg=np.inf, hinge_residual_deg=np.inf, mounting_deg=180.0)
-    gains = []
-    for seed in (3, 4, 5):
-        subject = simulate_subject(model, seed, 2.0, 10.0, held_out_pinches=False, mismatch=MismatchSpec.only("coupling"))
-        errors = []
-        for options in (PoseSolverOptions(), PoseSolverOptions(mcp_twist_sigma=np.deg2rad(2.5))):
-            result = calibrate(subject.capture, model, solve_shape=False, pose_options=options, limits=keep_all)
-            errors.append(evaluate(subject, model, result.profile, shape_metrics=False)["joint_deg"].mean())
-        gains.append(errors[1] - errors[0])
-    # Measured 0.09, 0.07 and 0.12° (joint mean, deg).
-    assert min(gains) > 0.03, gains

@@ -59,8 +59,8 @@ class OnlineRefinerOptions:
         window: Samples per chunk of evidence; an update runs each time a chunk fills.
         stride: Keep every ``stride``-th frame.
         gn_steps: Gauss-Newton steps per update.
-        hinge_sigma, mcp_twist_sigma, limit_sigma: Residual scales, rad (the hinge's and the MCP twist's 2.5° as the
-            refiner was measured with; the pose solver's calibration-time MCP twist σ is wider, see ``PoseSolverOptions``).
+        hinge_sigma, mcp_twist_sigma, limit_sigma: Residual scales, rad (the hinge's 2.5° as the refiner was
+            measured with; the pose solver's calibration-time hinge σ is wider, see ``PoseSolverOptions``).
         correlation_s: Time over which the user's own joint twist/spread stays correlated, s:
             a chunk counts as ``duration / correlation_s`` independent observations.
         initial_sigma: Uncertainty of the calibrated ``C_i`` per axis, rad.
@@ -78,7 +78,7 @@ class OnlineRefinerOptions:
     stride: int = 5
     gn_steps: int = 1
     hinge_sigma: float = np.deg2rad(2.5)
-    mcp_twist_sigma: float = np.deg2rad(2.5)
+    mcp_twist_sigma: float = PoseSolverOptions.mcp_twist_sigma
     limit_sigma: float = PoseSolverOptions.limit_sigma
     correlation_s: float = 3.0
     initial_sigma: float = np.deg2rad(0.7)

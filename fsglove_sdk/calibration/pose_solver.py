@@ -61,12 +61,7 @@ class PoseSolverOptions:
     """Twist/spread of a near-hinge joint during the functional motion. 3.5° (for a user's own hinge
     axes, coupling and soft tissue) with ``air_flexion_sigma`` 1.5° measured on development seeds
     100–105: ideal cohort 1.86° → 1.89°, mismatch cohort 4.80° → 4.70° (see ``air_flexion_sigma``)."""
-    mcp_twist_sigma: float = np.deg2rad(7.5)
-    """Axial rotation of a finger MCP during the functional motion. The joint has no twist of its
-    own, but a user's own MCP frames and the twist coupled with bend and spread give it a few
-    degrees: on development seeds 100–107 (20 s of free motion) 2.5° → 7.5° took the mismatch
-    cohort from 5.26° / 9.56 mm / 7.17 mm (joint / fingertip / mesh) to 5.10° / 8.41 / 6.24, the
-    ideal one (no twist at all) from 1.77° to 1.83°; 5° gave 5.15° / 8.63 / 6.38 and 1.79°."""
+    mcp_twist_sigma: float = np.deg2rad(2.5)
     limit_sigma: float = np.deg2rad(2.0)
     mounting_sigma: float = np.deg2rad(15.0)
     """Prior on the installation error around the nominal mounting."""
