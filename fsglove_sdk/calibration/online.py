@@ -65,7 +65,8 @@ class OnlineRefinerOptions:
             a chunk counts as ``duration / correlation_s`` independent observations.
         initial_sigma: Uncertainty of the calibrated ``C_i`` per axis, rad.
         walk_sigma: How far the mounting may wander per axis (glove stretch), 1σ after one minute
-            of a random walk, rad.
+            of a random walk, rad. 1.5°/min: half the cost of 2°/min on a glove that stays put,
+            nearly the same gain on one that stretches 3°/min (docs/calibration.md).
         huber: Residuals beyond this many σ are down-weighted (Huber).
         max_correction: Largest correction per IMU from the calibrated ``C_i``, rad.
         max_rate: Largest rate of change of an applied correction, rad/s.
@@ -82,7 +83,7 @@ class OnlineRefinerOptions:
     limit_sigma: float = PoseSolverOptions.limit_sigma
     correlation_s: float = 3.0
     initial_sigma: float = np.deg2rad(0.7)
-    walk_sigma: float = np.deg2rad(2.0)
+    walk_sigma: float = np.deg2rad(1.5)
     huber: float = 2.0
     max_correction: float = np.deg2rad(15.0)
     max_rate: float = np.deg2rad(1.0)
