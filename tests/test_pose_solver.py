@@ -89,9 +89,10 @@ def test_robust_mean_ignores_outliers_and_sign():
         PoseSolverOptions(), PoseSolverOptions(joint_holds=False), PoseSolverOptions(shared_heading=True), PoseSolverOptions(use_priors=False),
         PoseSolverOptions(hinge_axis_sigma=np.deg2rad(4.0), posture_shared_fraction=0.5),
         PoseSolverOptions(air_flexion_sigma=np.deg2rad(3.0)),
+        PoseSolverOptions(dorsum_hold_sigma=np.deg2rad(0.5), rest_tilt_sigma=np.deg2rad(1.0)),
         PoseSolverOptions(air_flexion_sigma=np.deg2rad(3.0), hinge_axis_sigma=np.deg2rad(4.0), posture_shared_fraction=0.5),
     ],
-    ids=["joint-holds", "link-holds", "shared-heading", "no-priors", "hinge-axes-shared-posture", "air-flexion", "all-options"],
+    ids=["joint-holds", "link-holds", "shared-heading", "no-priors", "hinge-axes-shared-posture", "air-flexion", "dorsum-pinned", "all-options"],
 )
 def test_analytic_jacobian_matches_finite_differences(hand, options):
     frames, _, _, holds, readings, _ = _scene(hand, samples=12)

@@ -68,6 +68,13 @@ class PoseSolverOptions:
     axis_sigma: float = np.deg2rad(10.0)
     """Prior on the x-/y-rotation axes being the model x/y axes."""
     rest_tilt_sigma: float = np.deg2rad(5.0)
+    dorsum_hold_sigma: float | None = None
+    """Imprecision of the dorsum's own orientation in the holds (None: ``hold_sigma``). With the
+    per-joint holds only the dorsum's rows tie the hand's common pitch to the rest hold, and the
+    functional motion's priors can turn it when the user departs from the model. An experiment,
+    off by default: with 0.5° and ``rest_tilt_sigma`` 1° on development seeds the mismatch cohort's
+    dorsum error fell 3.59° → 2.95° (fingertip 9.05 → 8.54 mm), the ideal one's rose 1.71° → 1.84°
+    (fingertip 5.12 → 5.66 mm); docs/calibration.md."""
     use_functional: bool = True
     use_priors: bool = True
     shared_heading: bool = False
@@ -396,7 +403,7 @@ class _Problem:
             hold[:, 1:] = _log(local)
             extra["joint_hold"] = (hold[:, 1:], parent, local, K)
         extra["hold_rows"] = hold
-        parts = [self._mix(hold / o.hold_sigma).ravel()]
+        parts = [self._mix(hold * self._hold_weight()[None, :, None]).ravel()]
         if self.functional_R is not None:
             hinge, mcp, excess, aux = self.functional_terms(A, C)
             extra["functional"] = aux
@@ -416,6 +423,13 @@ class _Problem:
         if self.gauge:
             parts.append(x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3).mean(axis=0) / GAUGE_SIGMA)
         return np.concatenate(parts)
+
+    def _hold_weight(self) -> np.ndarray:
+        """``(16,)`` 1/σ of each link's hold rows (the dorsum's own σ for row 0)."""
+        w = np.full(NUM_IMUS, 1.0 / self.opt.hold_sigma)
+        if self.opt.dorsum_hold_sigma is not None:
+            w[0] = 1.0 / self.opt.dorsum_hold_sigma
+        return w
 
     def _mix(self, rows: np.ndarray) -> np.ndarray:
         """Hold rows ``(3, 16, 3, ...)`` with each joint's three holds whitened for the shared posture."""
@@ -443,7 +457,7 @@ class _Problem:
         # Holds: Log(Cᵀ Pᵀ A Obs): C → Exp(δ)C gives Exp(−Cᵀδ)·; P → Exp(ε)P gives Exp(−(PC)ᵀε)·;
         # a heading step turns A about the vertical: Exp((PC)ᵀ up·dh)·.
         hold, PC = extra["hold"]
-        Jinv = _inv_left_jacobian(hold) / o.hold_sigma  # (3, 16, 3, 3)
+        Jinv = _inv_left_jacobian(hold) * self._hold_weight()[None, :, None, None]  # (3, 16, 3, 3)
         PCt = np.swapaxes(PC, -1, -2)
         d_c = -Jinv @ np.swapaxes(C, -1, -2)[None] @ J_c[None]
         d_h = Jinv @ (PCt @ _UP)[..., None]
