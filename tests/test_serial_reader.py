@@ -112,7 +112,17 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
         assert wait_for(lambda: all(h.connected for h in source.health()))
         writer = TickWriter(ptys, imus, bases, n_ticks, skip, corrupt)
         writer.start()
-        threading.Thread(target=lambda: (writer.join(), time.sleep(0.5), source.close()), daemon=True).start()
+
+        def close_after_the_last_tick() -> None:
+            # A starved reader can still have the last ticks in the ports when the writer ends, so
+            # a fixed wait could cut them off (the suite beside this test twice had 16 and 29
+            # ticks without a frame, closing 0.5 s after the writer): the source closes once
+            # every tick has made its frame, or after a deadline.
+            writer.join()
+            wait_for(lambda: source.sync.counters()["frames_emitted"] >= n_ticks, 20.0)
+            source.close()
+
+        threading.Thread(target=close_after_the_last_tick, daemon=True).start()
         frames = list(source.frames())
         health = source.health()
     finally:
@@ -145,7 +155,8 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
         by_tick[n] = f
 
     assert len(mixed) <= 0.05 * n_ticks, f"frames mixing ticks: {mixed}"
-    assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS - 2 * len(mixed)
+    without = sorted(set(range(WARMUP_TICKS, n_ticks)) - set(by_tick) - mixed_ticks)
+    assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS - 2 * len(mixed), (without, source.sync.counters())
     # The first ticks are a warm-up: on a loaded machine the 16 threads may first be
     # scheduled late, before the per-IMU clock offsets have settled. No loss is injected there.
     extra = 0
