@@ -115,9 +115,9 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
 
         def close_after_the_last_tick() -> None:
             # A starved reader can still have the last ticks in the ports when the writer ends, so
-            # a fixed wait could cut them off (the suite beside this test twice had 16 and 29
-            # ticks without a frame, closing 0.5 s after the writer): the source closes once
-            # every tick has made its frame, or after a deadline.
+            # a fixed wait could cut them off (closing 0.5 s after the writer, the suite beside
+            # this test twice left 32 and 19 of the 280 ticks without a frame): the source closes
+            # once every tick has made its frame, or after a deadline.
             writer.join()
             wait_for(lambda: source.sync.counters()["frames_emitted"] >= n_ticks, 20.0)
             source.close()
