@@ -302,6 +302,10 @@ class _Problem:
         if options.use_priors:
             self.n_rows += self.N_C + 2 + 4
         self.n_rows += self.n_axis_params + self.n_air
+        # 1/σ of each link's hold rows: the dorsum's own σ for row 0 when given.
+        self.hold_weight = np.full(NUM_IMUS, 1.0 / options.hold_sigma)
+        if options.dorsum_hold_sigma is not None:
+            self.hold_weight[0] = 1.0 / options.dorsum_hold_sigma
         rho = float(np.clip(options.posture_shared_fraction, 0.0, 0.95)) if options.joint_holds else 0.0
         # Whitening of each joint's three hold residuals under a shared posture: their mean carries
         # variance (3ρ + 1 − ρ)σ², the two contrasts (1 − ρ)σ² (Q orthonormal, first row the mean).
@@ -403,7 +407,7 @@ class _Problem:
             hold[:, 1:] = _log(local)
             extra["joint_hold"] = (hold[:, 1:], parent, local, K)
         extra["hold_rows"] = hold
-        parts = [self._mix(hold * self._hold_weight()[None, :, None]).ravel()]
+        parts = [self._mix(hold * self.hold_weight[None, :, None]).ravel()]
         if self.functional_R is not None:
             hinge, mcp, excess, aux = self.functional_terms(A, C)
             extra["functional"] = aux
@@ -423,13 +427,6 @@ class _Problem:
         if self.gauge:
             parts.append(x[self.N_H : self.N_H + self.N_C].reshape(NUM_IMUS, 3).mean(axis=0) / GAUGE_SIGMA)
         return np.concatenate(parts)
-
-    def _hold_weight(self) -> np.ndarray:
-        """``(16,)`` 1/σ of each link's hold rows (the dorsum's own σ for row 0)."""
-        w = np.full(NUM_IMUS, 1.0 / self.opt.hold_sigma)
-        if self.opt.dorsum_hold_sigma is not None:
-            w[0] = 1.0 / self.opt.dorsum_hold_sigma
-        return w
 
     def _mix(self, rows: np.ndarray) -> np.ndarray:
         """Hold rows ``(3, 16, 3, ...)`` with each joint's three holds whitened for the shared posture."""
@@ -457,7 +454,7 @@ class _Problem:
         # Holds: Log(Cᵀ Pᵀ A Obs): C → Exp(δ)C gives Exp(−Cᵀδ)·; P → Exp(ε)P gives Exp(−(PC)ᵀε)·;
         # a heading step turns A about the vertical: Exp((PC)ᵀ up·dh)·.
         hold, PC = extra["hold"]
-        Jinv = _inv_left_jacobian(hold) * self._hold_weight()[None, :, None, None]  # (3, 16, 3, 3)
+        Jinv = _inv_left_jacobian(hold) * self.hold_weight[None, :, None, None]  # (3, 16, 3, 3)
         PCt = np.swapaxes(PC, -1, -2)
         d_c = -Jinv @ np.swapaxes(C, -1, -2)[None] @ J_c[None]
         d_h = Jinv @ (PCt @ _UP)[..., None]

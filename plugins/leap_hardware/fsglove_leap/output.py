@@ -94,8 +94,6 @@ class LeapHardwareOutput(RobotOutput):
         self.torque_on = False
         self.torque_off_time: float | None = None
         """Clock time the watchdog or ``close`` switched torque off."""
-        self.last_goal_write_ns = 0
-        """``time.perf_counter_ns()`` right after the latest goal packet was written."""
         self.torque_off_attempts = 0
         self.error: LeapBusError | None = None
         """The bus error that stopped the output, if any."""
@@ -208,7 +206,6 @@ class LeapHardwareOutput(RobotOutput):
                 if goal is None:
                     return
                 self.bus.sync_write_goals(ct.rad_to_ticks(goal))
-                self.last_goal_write_ns = time.perf_counter_ns()
                 self._last_command = RobotCommand(time.monotonic_ns(), self.joint_names, goal - leap_facts.HARDWARE_OFFSET_RAD)
                 # The telemetry read goes out behind the goal; the background thread collects it.
                 now = self.clock()
