@@ -28,6 +28,9 @@ pulp gaps (skinned pulp patches at the true pose) and the documented tip referen
 with 2.5× the prior's spread) is scored for mink as an extra row, and so are four more
 subjects (``MORE_SEEDS``, each its own free motion and pinch sweeps; the mean of each figure,
 the deepest penetration): one sequence is one draw of where a pinch meets another link.
+Each sequence's tip error floor (``metrics.tip_reach_floor``: how far the reference lies from
+the nearest tips the robot's joint limits allow) is printed and written as ``_info.tip_floor_mm``:
+the part of every system's tip error that is the robot's workspace, not the system.
 
 Run: ``python benchmarks/bench_retarget.py [--json PATH]``.
 """
@@ -50,7 +53,7 @@ from fsglove_sdk.hand import load_hand_model  # noqa: E402
 from fsglove_sdk.sim import MotionSpec, generate_motion  # noqa: E402
 from fsglove_sdk.sim.pinch import pinch_pose  # noqa: E402
 
-from fsglove_retarget.metrics import robot_metrics  # noqa: E402
+from fsglove_retarget.metrics import robot_metrics, tip_reach_floor  # noqa: E402
 from fsglove_retarget.naive import JointCopyRetargeter  # noqa: E402
 from fsglove_retarget.retargeter import MinkRetargeter  # noqa: E402
 from fsglove_retarget.simulated import hand_frames, pinch_sweep, true_pulp_gaps  # noqa: E402
@@ -180,7 +183,8 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
             "gap_curve": m["gap_curve"], "n_touch": m["n_touch"], "n_open": m["n_open"],
         }  # fmt: skip
     info = {"frames": len(frames), "skipped": skipped, "touch_pair_frames": rows["mink (this plugin)"]["n_touch"],
-            "open_pair_frames": rows["mink (this plugin)"]["n_open"]}  # fmt: skip
+            "open_pair_frames": rows["mink (this plugin)"]["n_open"],
+            "tip_floor_mm": 1e3 * float(np.nanmean(tip_reach_floor(ref.hand, targets)))}  # fmt: skip
     return rows, info
 
 
@@ -191,12 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     model = load_hand_model("right")
     rng = np.random.default_rng(5)
     rows, info = run(model, rng.normal(0.0, 1.0, 10), rng, with_baselines=True)
-    cohort, _ = run(model, 2.5 * rng.normal(0.0, 1.0, 10), rng, with_baselines=False)
+    cohort, cohort_info = run(model, 2.5 * rng.normal(0.0, 1.0, 10), rng, with_baselines=False)
     rows["mink, cohort β ~ N(0, 2.5²)"] = cohort["mink (this plugin)"]
     rows[f"{LIVE}, cohort"] = cohort[LIVE]
     # One sequence is one draw of where a pinch meets another link: four more subjects, never
     # used to tune the retargeter, give the spread (mean of each figure; penetration: the deepest).
-    runs = [run(model, r.normal(0.0, 1.0, 10), r, with_baselines=False)[0] for r in (np.random.default_rng(s) for s in MORE_SEEDS)]
+    more_runs = [run(model, r.normal(0.0, 1.0, 10), r, with_baselines=False) for r in (np.random.default_rng(s) for s in MORE_SEEDS)]
+    runs = [rows_ for rows_, _ in more_runs]
+    info["tip_floor_mm"] = {"bench subject": info["tip_floor_mm"], "cohort": cohort_info["tip_floor_mm"],
+                            f"{len(runs)} more subjects (mean)": float(np.mean([i["tip_floor_mm"] for _, i in more_runs]))}  # fmt: skip
     for name, label in (("mink (this plugin)", "mink"), (LIVE, LIVE)):
         more = [r[name] for r in runs]
         rows[f"{label}, {len(more)} more subjects (mean)"] = {
@@ -214,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{100 * r['pinch_success']:5.0f}% {100 * r['false_close']:5.1f}% {r['aperture_err_mm']:6.1f} {r['penetration_mm']:7.1f}")  # fmt: skip
     if info["skipped"]:
         print(f"{'dex-retargeting':42s} skipped: {info['skipped']}")
+    print("tip error floor, mm (the reference's distance from the nearest tips the joint limits allow; "
+          "metrics.tip_reach_floor): " + ", ".join(f"{k} {v:.1f}" for k, v in info["tip_floor_mm"].items()))
     mink_cpu = rows["mink (this plugin)"]["cpu_p50_ms"]
     for name, r in rows.items():
         if name.startswith("dex-retargeting"):

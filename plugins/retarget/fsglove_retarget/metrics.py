@@ -19,7 +19,11 @@ Definitions (pairs are thumb–finger, gaps are surface to surface, m):
   another finger over all frames (0 when none interpenetrate);
 - ``tip_err_mm``: mean distance of the robot tips from reference targets over
   every frame and finger the caller gives a finite target for (see
-  ``MinkRetargeter.reference_targets`` for the documented target).
+  ``MinkRetargeter.reference_targets`` for the documented target);
+- *tip reach floor* (``tip_reach_floor``): the same distance for the joint positions
+  nearest each target that the robot's joint limits allow (a converged IK on the tips
+  alone: no pinch, posture or collision terms). A target outside the robot's workspace
+  costs every system this much; what a system scores above it is its own.
 """
 
 from __future__ import annotations
@@ -27,10 +31,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import mink
 import mujoco
 import numpy as np
 
 from fsglove_retarget.collision import finger_bodies
+from fsglove_retarget.ik import DiffIK, TipPositionTask
 from fsglove_retarget.pads import capsule_gap
 from fsglove_retarget.robot import RobotHand, pad_segments
 
@@ -85,6 +91,61 @@ def commanded_kinematics(hand: RobotHand, positions: np.ndarray, pinch_fingers: 
             if fa is not None and fb is not None and fa != fb:
                 depth[i] = max(depth[i], -float(c.dist))
     return {"tips": tips, "pad_gap": gaps, "penetration": depth}
+
+
+FLOOR_ITERATIONS = 30
+"""IK iterations per frame of ``tip_reach_floor`` (warm started from the frame before)."""
+
+
+def tip_reach_floor(hand: RobotHand, targets_m: np.ndarray, iterations: int = FLOOR_ITERATIONS) -> np.ndarray:
+    """``(N, F)`` distance of each reference target from the nearest tip the joint limits allow, m.
+
+    ``targets_m`` ``(N, F, 3)``: robot root frame, ``hand.tip_sites`` order, m; a NaN target gives
+    NaN. Each frame runs up to ``iterations`` steps of a differential IK on the finite targets,
+    joint limits only, from the previous frame's solution (the first from ``hand.neutral``), and
+    again from ``hand.neutral`` where a target is left over 0.1 mm away; each finger keeps the
+    nearer (the fingers are separate chains from the palm). A local optimum, so an upper bound
+    on the true floor.
+    """
+    t = np.asarray(targets_m, dtype=float)
+    names = list(hand.tip_sites)
+    if t.ndim != 3 or t.shape[1:] != (len(names), 3):
+        raise ValueError(f"targets_m: expected (N, {len(names)}, 3) ({names} order), got {t.shape}")
+    model = hand.model
+    conf = mink.Configuration(model)
+    tips = TipPositionTask(model, [hand.tip_sites[n] for n in names])
+    ik = DiffIK(model, limit_gain=1.0, max_step=np.full(model.nv, 0.5), damping=1e-6)
+    mimic = [mink.EqualityConstraintTask(model, cost=1.0)] if model.neq > 0 else []
+    neutral = hand.qpos_from_named(hand.neutral)
+
+    def solve(start: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        conf.update(start)
+        for _ in range(iterations):
+            dq = ik.step(conf, [tips], equalities=mimic)
+            conf.update(conf.data.qpos + dq)
+            if np.abs(dq).max() < 1e-6:
+                break
+        return conf.data.qpos.copy(), np.linalg.norm(conf.data.site_xpos[tips.sites] - target, axis=1)
+
+    out = np.full(t.shape[:2], np.nan)
+    q = neutral
+    for i, frame in enumerate(t):
+        finite = np.isfinite(frame).all(axis=1)
+        if not finite.any():
+            continue
+        target = np.where(finite[:, None], frame, 0.0)
+        tips.target[:] = target
+        tips.set_costs(finite.astype(float))
+        q, d = solve(q, target)
+        if d[finite].max() > 1e-4:
+            # A redundant finger can follow its targets into a joint limit on the wrong branch:
+            # start again from the neutral pose and keep, per finger, the nearer.
+            q_n, d_n = solve(neutral, target)
+            if d_n[finite].sum() < d[finite].sum():
+                q = q_n
+            d = np.minimum(d, d_n)
+        out[i, finite] = d[finite]
+    return out
 
 
 def robot_metrics(

@@ -12,10 +12,10 @@ from fsglove_retarget.aperture import PadApertureTask, PadContactLimit, PadPairs
 from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, finger_collision_pairs
 from fsglove_retarget.config import leap_config
 from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
-from fsglove_retarget.metrics import commanded_kinematics
+from fsglove_retarget.metrics import commanded_kinematics, tip_reach_floor
 from fsglove_retarget.pads import closest_points, closest_points_one_to_many
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
-from fsglove_retarget.robot import load_robot
+from fsglove_retarget.robot import chain_points, load_robot, tip_positions
 from fsglove_retarget.simulated import hand_frames
 
 
@@ -181,3 +181,27 @@ def test_a_thumb_wedged_between_fingers_never_freezes_the_output(right_model) ->
     q = np.array([r.positions for r in results])
     depth = commanded_kinematics(rt.hand, q, ("index", "middle", "ring"))["penetration"]
     assert depth.max() <= 0.002, f"deepest pad contact {1e3 * depth.max():.1f} mm"
+
+
+def test_tip_reach_floor_is_zero_on_reachable_targets_and_the_overshoot_beyond_reach(leap) -> None:
+    rng = np.random.default_rng(11)
+    names = list(leap.tip_sites)
+    # A smooth path through random in-limit configurations: every target is some configuration's tips.
+    knots = rng.uniform(leap.lower, leap.upper, (4, len(leap.joint_names)))
+    path = np.concatenate([np.linspace(a, b, 25, endpoint=False) for a, b in zip(knots[:-1], knots[1:])])
+    reachable = np.array([[tip_positions(leap, q)[n] for n in names] for q in path])
+    floor = tip_reach_floor(leap, reachable)
+    assert np.quantile(floor, 0.95) < 5e-4, f"95th percentile {1e3 * np.quantile(floor, 0.95):.2f} mm on reachable targets"
+
+    # Beyond the chain's length from its first joint, no configuration gets closer than the excess.
+    beyond = reachable[:5].copy()
+    excess = 0.03
+    for k, name in enumerate(names):
+        points = chain_points(leap, name, leap.neutral)
+        reach = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+        direction = points[-1] - points[0]
+        beyond[:, k] = points[0] + (reach + excess) * direction / np.linalg.norm(direction)
+    beyond[2, 1] = np.nan
+    far = tip_reach_floor(leap, beyond)
+    assert np.isnan(far[2, 1]) and np.isfinite(np.delete(far.ravel(), 2 * len(names) + 1)).all()
+    assert np.nanmin(far) >= excess - 1e-9
