@@ -9,7 +9,8 @@ Systems, side by side in this one process:
 - ``mink``: this plugin (fingertip IK with aperture-preserving pinch);
 - ``mink, reseed after the frame``: the same, as ``fsglove teleop`` runs it: the pinch reseed
   left for ``refine`` after the frame's result (the next frame's warm start; its time is in
-  the row's, since both run per frame);
+  the row's, since both run per frame; the frame's own solve alone, what a live command waits
+  for, is printed after the table and written as ``command_cpu_p50_ms`` / ``command_cpu_p99_ms``);
 - ``joint-copy``: the original software's approach, human joint angles × gains;
 - ``dex-retargeting vector`` / ``dexpilot``: dex-retargeting's optimisers on the same
   generated LEAP URDF and tip links, configured as its own ``leap_hand_right*.yml``
@@ -60,6 +61,8 @@ from fsglove_retarget.simulated import hand_frames, pinch_sweep, true_pulp_gaps 
 from fsglove_retarget.targets import wrist_frame_points  # noqa: E402
 
 PINCH_FINGERS = ("index", "middle", "ring")
+COMMAND_KEYS = ("command_cpu_p50_ms", "command_cpu_p99_ms")
+"""The reseed-after-the-frame rows' CPU of the frame's own solve alone (what a live command waits for)."""
 KEYS = ("p50_ms", "p99_ms", "cpu_p50_ms", "cpu_p99_ms", "tip_err_mm", "pinch_success", "false_close", "aperture_err_mm", "penetration_mm")
 DEX_LEAP = {"scaling": 1.6, "low_pass_alpha": 0.2}
 """dex-retargeting's own LEAP configs (``configs/teleop/leap_hand_right.yml`` and ``..._dexpilot.yml``)."""
@@ -161,8 +164,12 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
     targets = np.array([[r[n] for n in names] for r in (ref.reference_targets(f) for f in frames)])
     live_rt = MinkRetargeter("leap_right", model)
 
+    command_cpu: list[float] = []
+
     def live(frame) -> np.ndarray:
+        c0 = time.thread_time()
         result = live_rt.step(frame, refine=False)
+        command_cpu.append(time.thread_time() - c0)
         live_rt.refine()
         return result.positions
 
@@ -182,6 +189,9 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
             **{k: m[k] for k in ("tip_err_mm", "pinch_success", "false_close", "aperture_err_mm", "penetration_mm")},
             "gap_curve": m["gap_curve"], "n_touch": m["n_touch"], "n_open": m["n_open"],
         }  # fmt: skip
+    # The frame's own solve is what a live command waits for; the reseed runs after the command.
+    rows[LIVE]["command_cpu_p50_ms"] = 1e3 * float(np.percentile(command_cpu, 50))
+    rows[LIVE]["command_cpu_p99_ms"] = 1e3 * float(np.percentile(command_cpu, 99))
     info = {"frames": len(frames), "skipped": skipped, "touch_pair_frames": rows["mink (this plugin)"]["n_touch"],
             "open_pair_frames": rows["mink (this plugin)"]["n_open"],
             "tip_floor_mm": 1e3 * float(np.nanmean(tip_reach_floor(ref.hand, targets)))}  # fmt: skip
@@ -209,6 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         rows[f"{label}, {len(more)} more subjects (mean)"] = {
             **{k: float(np.mean([m[k] for m in more])) for k in KEYS if k != "penetration_mm"},
             "penetration_mm": max(m["penetration_mm"] for m in more),
+            **{k: float(np.mean([m[k] for m in more])) for k in COMMAND_KEYS if k in more[0]},
             "gap_curve": [(lo, hi, float(np.mean([m["gap_curve"][i][2] for m in more])), sum(m["gap_curve"][i][3] for m in more))
                           for i, (lo, hi, _, _) in enumerate(more[0]["gap_curve"])],
         }  # fmt: skip
@@ -223,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'dex-retargeting':42s} skipped: {info['skipped']}")
     print("tip error floor, mm (the reference's distance from the nearest tips the joint limits allow; "
           "metrics.tip_reach_floor): " + ", ".join(f"{k} {v:.1f}" for k, v in info["tip_floor_mm"].items()))
+    for name, r in rows.items():
+        if "command_cpu_p50_ms" in r:
+            print(f"{name}: the frame's own solve, before the reseed (what a live command waits for), CPU p50 / p99 "
+                  f"{r['command_cpu_p50_ms']:.2f} / {r['command_cpu_p99_ms']:.2f} ms")  # fmt: skip
     mink_cpu = rows["mink (this plugin)"]["cpu_p50_ms"]
     for name, r in rows.items():
         if name.startswith("dex-retargeting"):
@@ -233,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in rows.items():
         print(f"{name:42s} " + " ".join(f"{med:6.1f}" for _, _, med, _ in r["gap_curve"]))
     if args.json:
-        out = {name: {k: r[k] for k in KEYS} for name, r in rows.items()}
+        out = {name: {k: r[k] for k in KEYS + COMMAND_KEYS if k in r} for name, r in rows.items()}
         out["_info"] = info
         if info["skipped"]:
             out["dex-retargeting"] = {"skipped": info["skipped"]}
