@@ -18,12 +18,13 @@ palmar side, exactly when the gap is zero.
 
 from __future__ import annotations
 
+import math
+
 import mink
 import mujoco
 import numpy as np
 from mink.limits.limit import Constraint
 
-from fsglove_retarget.pads import closest_points_one_to_many
 from fsglove_retarget.robot import RobotHand
 
 
@@ -32,9 +33,15 @@ CAPSULE_FROM_M = 0.002
 CAPSULE_RAMP_M = 0.005
 """Pad gap over which it then moves to aiming at the pads' own gap, m."""
 
+_FAR_M = 10.0
+"""``mj_geomDistance``'s search distance for the pad pairs: beyond any hand, so every gap is exact, m."""
+
 
 class PadPairs:
     """Gaps ``(P,)`` and their Jacobians ``(P, nv)`` of thumb–finger pad pairs, cached per configuration.
+
+    The gap and its two closest surface points come from MuJoCo's capsule–capsule distance
+    (``mj_geomDistance``, exact for capsules: the ``pads.capsule_gap`` of the two pads).
 
     Args:
         hand: The robot; ``thumb`` and each of ``fingers`` need a pad.
@@ -48,14 +55,18 @@ class PadPairs:
         self._model = model
         geoms = [hand.pad_geoms[thumb]] + [hand.pad_geoms[f] for f in self.fingers]
         self._geoms = np.array(geoms)
+        self._thumb_geom, self._finger_geoms = geoms[0], geoms[1:]
         self._bodies = [int(model.geom_bodyid[g]) for g in geoms]
+        self._finger_bodies = self._bodies[1:]
         self._half = model.geom_size[self._geoms, 1]
-        self._radius = model.geom_size[self._geoms, 0]
         self._normal = np.array([hand.config.finger(f).pad.normal for f in self.fingers])
-        self._jac = np.zeros((2, 3, model.nv))
-        self._q: bytes | None = None
         P = len(self.fingers)
-        self.radius = self._radius
+        self._fromto = np.zeros((P, 6))
+        self._jac_thumb = np.zeros((P, 3, model.nv))
+        self._jac_finger = np.zeros((P, 3, model.nv))
+        self._q: bytes | None = None
+        self._jacobians_q: bytes | None = None
+        self.radius = model.geom_size[self._geoms, 0]
         self.gap = np.zeros(P)
         self.jacobian = np.zeros((P, model.nv))
         self.cap_offset = np.zeros((P, 3))
@@ -63,31 +74,40 @@ class PadPairs:
         self.thumb_cap_jacobian = np.zeros((3, model.nv))
         self.finger_cap_jacobian = np.zeros((P, 3, model.nv))
 
-    def update(self, configuration: mink.Configuration) -> None:
-        """Recompute gaps and Jacobians unless ``configuration.q`` is the one last seen."""
+    def update(self, configuration: mink.Configuration, with_jacobians: bool = True) -> None:
+        """Recompute what ``configuration.q`` changed: the gaps, and with ``with_jacobians`` the
+        cap offsets, palmar normals and all Jacobians (the gaps alone are three distance queries)."""
         data = configuration.data
         # Called by every task and limit of each IK iteration (~18 times a frame): a bytes
         # comparison is the cheapest exact check.
         q = data.qpos.tobytes()
-        if q == self._q:
+        model, fromto = self._model, self._fromto
+        if q != self._q:
+            self._q = q
+            self._jacobians_q = None
+            for k, geom in enumerate(self._finger_geoms):
+                self.gap[k] = mujoco.mj_geomDistance(model, data, self._thumb_geom, geom, _FAR_M, fromto[k])
+        if not with_jacobians or self._jacobians_q == q:
             return
-        self._q = q
-        axis = data.geom_xmat[self._geoms].reshape(-1, 3, 3)[:, :, 2] * self._half[:, None]
-        center = data.geom_xpos[self._geoms]
-        start, end = center - axis, center + axis
-        pa, pb = closest_points_one_to_many(start[0], end[0], start[1:], end[1:])
-        d = pa - pb
-        dist = np.linalg.norm(d, axis=1)
-        normal = d / np.maximum(dist, 1e-9)[:, None]
-        self.gap = dist - self._radius[0] - self._radius[1:]
+        self._jacobians_q = q
+        thumb = self._bodies[0]
+        # Each pad's segment runs along its geom's z axis (the third column of the row-major xmat);
+        # its distal cap centre is half a length out.
+        end = data.geom_xpos[self._geoms] + data.geom_xmat[self._geoms, 2::3] * self._half[:, None]
         self.cap_offset = end[0] - end[1:]
-        self.palmar = np.einsum("pij,pj->pi", data.xmat[self._bodies[1:]].reshape(-1, 3, 3), self._normal)
-        mujoco.mj_jac(self._model, data, self.thumb_cap_jacobian, None, end[0], self._bodies[0])
-        for k in range(len(self.fingers)):
-            mujoco.mj_jac(self._model, data, self._jac[0], None, pa[k], self._bodies[0])
-            mujoco.mj_jac(self._model, data, self._jac[1], None, pb[k], self._bodies[k + 1])
-            self.jacobian[k] = normal[k] @ (self._jac[0] - self._jac[1])
-            mujoco.mj_jac(self._model, data, self.finger_cap_jacobian[k], None, end[k + 1], self._bodies[k + 1])
+        self.palmar = np.einsum("pij,pj->pi", data.xmat[self._finger_bodies].reshape(-1, 3, 3), self._normal)
+        mujoco.mj_jac(model, data, self.thumb_cap_jacobian, None, end[0], thumb)
+        for k, body in enumerate(self._finger_bodies):
+            mujoco.mj_jac(model, data, self._jac_thumb[k], None, fromto[k, :3], thumb)
+            mujoco.mj_jac(model, data, self._jac_finger[k], None, fromto[k, 3:], body)
+            mujoco.mj_jac(model, data, self.finger_cap_jacobian[k], None, end[k + 1], body)
+        # The gap's gradient is the unit normal from the finger pad to the thumb pad on the two
+        # closest points' Jacobians; from→to runs thumb → finger while apart and flips once they
+        # interpenetrate.
+        to_finger = fromto[:, 3:] - fromto[:, :3]
+        length = np.sqrt(np.einsum("pi,pi->p", to_finger, to_finger))
+        scale = np.where(self.gap >= 0.0, -1.0, 1.0) / np.maximum(length, 1e-12)
+        self.jacobian = np.einsum("pi,pij->pj", to_finger * scale[:, None], self._jac_thumb - self._jac_finger)
 
 
 class PadApertureTask(mink.Task):
@@ -116,10 +136,10 @@ class PadApertureTask(mink.Task):
         self.pairs.update(configuration)
         gap = max(0.0, float(gap_m))
         offset = self.pairs.cap_offset[self.index]
-        n = float(np.linalg.norm(offset))
+        n = math.sqrt(float(offset @ offset))
         a = min(1.0, gap / self.open_m)
         direction = (1.0 - a) * self.pairs.palmar[self.index] + (a * offset / n if n > 1e-9 else 0.0)
-        direction /= max(float(np.linalg.norm(direction)), 1e-9)
+        direction /= max(math.sqrt(float(direction @ direction)), 1e-9)
         # The pads' gap is between their closest points, which are the caps only when the pads
         # face each other: aim the caps apart by the current cap distance less the pads' gap
         # (radii at least), so the pads, not the caps, end ``gap`` apart. A closing pinch fades
@@ -156,8 +176,9 @@ class PadContactLimit(mink.Limit):
         self.activation_m = activation_m
 
     def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> Constraint:
-        self.pairs.update(configuration)
+        self.pairs.update(configuration, with_jacobians=False)
         near = self.pairs.gap < self.activation_m
         if not near.any():
             return Constraint()
+        self.pairs.update(configuration)
         return Constraint(G=-self.pairs.jacobian[near], h=self.gain * self.pairs.gap[near])

@@ -119,33 +119,43 @@ class DiffIK:
 
         Raises ``mink.NoSolutionFound`` when DAQP reports no solution (e.g. infeasible bounds).
         """
+        H = np.zeros((self.nv, self.nv))
+        c = np.zeros(self.nv)
         jacobians, errors = [], []
         for task in tasks:
             cost = np.asarray(task.cost, dtype=float)
+            if isinstance(task, JointPostureTask):
+                # An identity Jacobian adds cost² to H's diagonal: no rows to stack or multiply.
+                H.flat[:: self.nv + 1] += cost * cost
+                c += cost * cost * task.compute_error(configuration)
+                continue
             jacobians.append(cost[:, None] * task.compute_jacobian(configuration) if cost.ndim else cost * task.compute_jacobian(configuration))
             errors.append(cost * task.compute_error(configuration))
-        W = np.vstack(jacobians)
-        H = W.T @ W
+        if jacobians:
+            W = np.concatenate(jacobians)
+            H += W.T @ W
+            c += np.concatenate(errors) @ W
         H.flat[:: self.nv + 1] += self.damping
-        c = np.concatenate(errors) @ W
         q = configuration.data.qpos
         upper = np.minimum(self.limit_gain * (self.upper - q), self.max_step)
         lower = np.maximum(self.limit_gain * (self.lower - q), -self.max_step)
-        rows, up, low, sense = [], [upper], [lower], [np.zeros(self.nv, dtype=np.int32)]
+        rows, up, low = [], [upper], [lower]
         if G is not None and len(G):
             rows.append(G)
             up.append(h)
             low.append(np.full(len(G), -_INF))
-            sense.append(np.zeros(len(G), dtype=np.int32))
+        n_inequalities = self.nv + sum(len(r) for r in rows)
         for task in equalities:
             J = task.compute_jacobian(configuration)
             b = -task.gain * task.compute_error(configuration)
             rows.append(J)
             up.append(b)
             low.append(b)
-            sense.append(np.full(len(b), 5, dtype=np.int32))
-        A = np.ascontiguousarray(np.vstack(rows), dtype=float) if rows else np.zeros((0, self.nv))
-        x, _, exitflag, _ = daqp.solve(H, c, A, np.concatenate(up), np.concatenate(low), np.concatenate(sense))
+        A = np.ascontiguousarray(np.concatenate(rows), dtype=float) if rows else np.zeros((0, self.nv))
+        up_all = np.concatenate(up)
+        sense = np.zeros(len(up_all), dtype=np.int32)
+        sense[n_inequalities:] = 5
+        x, _, exitflag, _ = daqp.solve(H, c, A, up_all, np.concatenate(low), sense)
         if exitflag < 1:
             raise mink.NoSolutionFound(f"daqp (exit flag {exitflag})")
         return x

@@ -79,37 +79,6 @@ def closest_points(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarra
     return a0 + s[..., None] * d1, b0 + t[..., None] * d2
 
 
-def closest_points_one_to_many(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``closest_points`` of one segment ``a0→a1`` ``(3,)`` and ``P`` segments ``b0→b1`` ``(P, 3)``, m.
-
-    The same arithmetic in Python floats: for the few pad pairs of one IK iteration this costs
-    a fifth of the batched numpy form, whose per-call overhead dominates at P = 3.
-    Returns ``(pa, pb)``, ``(P, 3)`` each.
-    """
-    a0, a1 = np.asarray(a0, dtype=float), np.asarray(a1, dtype=float)
-    b0, b1 = np.asarray(b0, dtype=float), np.asarray(b1, dtype=float)
-    ax, ay, az = a0.tolist()
-    ux, uy, uz = (a1 - a0).tolist()
-    a = ux * ux + uy * uy + uz * uz
-    ss, ts = [], []
-    for (bx, by, bz), (vx, vy, vz) in zip(b0.tolist(), (b1 - b0).tolist()):
-        rx, ry, rz = ax - bx, ay - by, az - bz
-        e = vx * vx + vy * vy + vz * vz
-        f = vx * rx + vy * ry + vz * rz
-        c = ux * rx + uy * ry + uz * rz
-        b = ux * vx + uy * vy + uz * vz
-        denom = a * e - b * b
-        s = min(1.0, max(0.0, (b * f - c * e) / denom)) if denom > 1e-12 * a * e else 0.0
-        t = (b * s + f) / e
-        if t < 0.0:
-            s, t = min(1.0, max(0.0, -c / a)), 0.0
-        elif t > 1.0:
-            s, t = min(1.0, max(0.0, (b - c) / a)), 1.0
-        ss.append(s)
-        ts.append(t)
-    return a0 + np.array(ss)[:, None] * (a1 - a0), b0 + np.array(ts)[:, None] * (b1 - b0)
-
-
 def capsule_gap(a0: np.ndarray, a1: np.ndarray, ra: float, b0: np.ndarray, b1: np.ndarray, rb: float) -> np.ndarray:
     """``(...)`` signed surface gap of two capsules (segments ``(..., 3)``, radii m): < 0 is penetration depth."""
     pa, pb = closest_points(a0, a1, b0, b1)

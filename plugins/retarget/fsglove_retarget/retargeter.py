@@ -48,10 +48,10 @@ from fsglove_retarget.targets import (
     FINGER_KEYPOINTS,
     MIRROR_X,
     HumanSkeleton,
+    PulpPatches,
     canonical_palm_frame,
     distal_rotations,
     human_skeleton,
-    pulp_gaps,
     scaled_targets,
     smoothstep,
     wrist_frame_points,
@@ -196,12 +196,14 @@ class RetargetResult:
 
 @dataclass
 class _Mapping:
-    """Human ↔ robot alignment for one user shape."""
+    """Human ↔ robot alignment for one user shape: ``scale`` ``(F,)`` and ``base`` ``(F, 3)`` (palm frame, m)
+    in the robot config's finger order."""
 
     skeleton: HumanSkeleton
     palm_R_human: np.ndarray
-    scale: dict[str, float]
-    base: dict[str, np.ndarray]
+    scale: np.ndarray
+    base: np.ndarray
+    pulp: PulpPatches
 
 
 @dataclass
@@ -255,6 +257,8 @@ class MinkRetargeter(Retargeter):
         m = self.hand.model
         self._conf = mink.Configuration(m)
         self._tip_names = [f.name for f in self.config.fingers]
+        self._base_kp = np.array([FINGER_KEYPOINTS[f.human][0] for f in self.config.fingers])
+        self._tip_kp = np.array([FINGER_KEYPOINTS[f.human][3] for f in self.config.fingers])
         self._bases = np.array([self._geo.base[n] for n in self._tip_names])
         self._reach = self.options.max_reach * np.array([self._geo.length[n] for n in self._tip_names])
         self._tips = TipPositionTask(m, [self.hand.tip_sites[n] for n in self._tip_names])
@@ -329,20 +333,20 @@ class MinkRetargeter(Retargeter):
         human_frame = canonical_palm_frame(kp[[FINGER_KEYPOINTS[h][0] for h in humans]], kp[[FINGER_KEYPOINTS[h][3] for h in humans]])
         robot_frame = self._robot_frame
         palm_R_human = robot_frame @ human_frame.T
-        scale, base = {}, {}
+        scale, base = [], []
         for f in self.config.fingers:
             b, *_, t = FINGER_KEYPOINTS[f.human]
             human_rest = kp[t] - kp[b]
             robot_rest = self._geo.tip[f.name] - self._geo.base[f.name]
             if f.human == "thumb":
                 # Human and robot thumbs rest in different directions: map the vector unanchored.
-                scale[f.name] = f.scale_factor * self._geo.length[f.name] / skel.finger_length[f.human]
-                base[f.name] = self._geo.base[f.name]
+                scale.append(f.scale_factor * self._geo.length[f.name] / skel.finger_length[f.human])
+                base.append(self._geo.base[f.name])
             else:
                 # Long fingers are straight at rest on both hands: the flat hand maps onto the robot's zero pose.
-                scale[f.name] = f.scale_factor * float(np.linalg.norm(robot_rest) / np.linalg.norm(human_rest))
-                base[f.name] = self._geo.tip[f.name] - scale[f.name] * (palm_R_human @ human_rest)
-        mapping = _Mapping(skel, palm_R_human, scale, base)
+                scale.append(f.scale_factor * float(np.linalg.norm(robot_rest) / np.linalg.norm(human_rest)))
+                base.append(self._geo.tip[f.name] - scale[-1] * (palm_R_human @ human_rest))
+        mapping = _Mapping(skel, palm_R_human, np.array(scale), np.array(base), PulpPatches(skel, humans))
         if len(self._mappings) > 8:
             self._mappings.clear()
         self._mappings[key] = mapping
@@ -365,12 +369,10 @@ class MinkRetargeter(Retargeter):
         """
         mapping = self._mapping(frame.hand, frame.betas)
         wrist_kp = wrist_frame_points(frame.keypoints, frame.world_q_wrist, frame.keypoints[0])
-        human_gaps = pulp_gaps(wrist_kp, distal_rotations(frame.pose), mapping.skeleton, [f.human for f in self._long])
+        human_gaps = mapping.pulp.gaps(wrist_kp, distal_rotations(frame.pose))
         if mapping.skeleton.mirrored:
             wrist_kp = wrist_kp * MIRROR_X
-        pairs = [(f.name, f.human) for f in self.config.fingers]
-        targets = scaled_targets(wrist_kp, pairs, mapping.skeleton, mapping.palm_R_human, mapping.base, mapping.scale)
-        tips = np.array([targets[n] for n in self._tip_names])
+        tips = scaled_targets(wrist_kp, self._base_kp, self._tip_kp, mapping.palm_R_human, mapping.base, mapping.scale)
         offset = tips - self._bases
         length = np.linalg.norm(offset, axis=1)
         far = length > self._reach
@@ -488,7 +490,7 @@ class MinkRetargeter(Retargeter):
         errors = dict(zip(self._tip_names, np.linalg.norm(data.site_xpos[self._tips.sites] - world_targets, axis=1).tolist()))
         pad_gaps = {}
         if self._pinch_fingers:
-            self._pairs.update(self._conf)
+            self._pairs.update(self._conf, with_jacobians=False)
             pad_gaps = {f: float(g) for f, g in zip(self._pinch_fingers, self._pairs.gap)}
         diag = RetargetDiagnostics(errors, weights, distances, self._limit_hits(q), True, ok, "" if ok else "IK solver found no solution; output held",
                                    pad_gaps)  # fmt: skip
@@ -560,7 +562,7 @@ class MinkRetargeter(Retargeter):
         for k, f in enumerate(self._pinch_fingers):
             if weights.get(f, 0.0) < 1.0:
                 continue
-            self._pairs.update(self._conf)
+            self._pairs.update(self._conf, with_jacobians=False)
             want = self.options.aperture_scale * distances[f]
             before = abs(float(self._pairs.gap[k]) - want)
             if before <= PINCHED_M:
@@ -585,7 +587,7 @@ class MinkRetargeter(Retargeter):
                 self._conf.update(first)
                 self._aim(tasks, distances)
                 return
-            self._pairs.update(self._conf)
+            self._pairs.update(self._conf, with_jacobians=False)
             after = abs(float(self._pairs.gap[k]) - want)
             deep = self._collisions is not None and self._collisions.deepest_m(data) < -SEED_MAX_DEPTH_M
             if after < before and not deep:
@@ -617,7 +619,7 @@ class MinkRetargeter(Retargeter):
                 self._solve([self._posture, task], 1)
                 if np.abs(self._conf.data.qpos - before).max() < 0.1 * self.options.converged_rad:
                     break
-            self._pairs.update(self._conf)
+            self._pairs.update(self._conf, with_jacobians=False)
             if abs(float(self._pairs.gap[k])) <= PINCHED_M:
                 seed = self._conf.data.qpos.copy()
         except mink.NoSolutionFound:

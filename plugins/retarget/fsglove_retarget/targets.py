@@ -100,67 +100,57 @@ def human_skeleton(model: HandModelData, betas: np.ndarray, mirror: bool = False
     return HumanSkeleton(rest, lengths, pulp, patches, mirror)
 
 
-def pulp_points(wrist_kp: np.ndarray, pose: np.ndarray, skeleton: HumanSkeleton) -> np.ndarray:
-    """``(5, 3)`` fingertip pulp centroids in the wrist frame from wrist-frame keypoints and the ``(16, 3)`` pose.
-
-    Both are in the hand's own model frame (never mirrored): pinch distances do not depend on the side.
-    """
-    R = axis_angle_to_matrix(pose)
-    v = np.einsum("nij,nj->ni", R[_DISTAL], skeleton.pulp_offset)
-    v = np.einsum("nij,nj->ni", R[_MIDDLE], v)
-    v = np.einsum("nij,nj->ni", R[_PROXIMAL], v)
-    return wrist_kp[_DISTAL_KP] + v
-
-
 def distal_rotations(pose: np.ndarray) -> np.ndarray:
     """``(5, 3, 3)`` distal link rotations in the wrist frame (``FINGERS`` order) from the ``(16, 3)`` pose."""
     R = axis_angle_to_matrix(pose)
     return R[_PROXIMAL] @ R[_MIDDLE] @ R[_DISTAL]
 
 
-def pulp_gaps(wrist_kp: np.ndarray, wrist_R_distal: np.ndarray, skeleton: HumanSkeleton, fingers: list[str]) -> np.ndarray:
-    """``(F,)`` closest approach of the thumb pulp patch to each of ``fingers``' patches, m (0 when they touch).
+class PulpPatches:
+    """The thumb's pulp patch against some fingers' patches, of one skeleton: ``gaps`` per frame.
 
-    The patches move rigidly with their distal links (the pulp is far from any joint, where skinning
-    barely blends): ``wrist_kp (21, 3)`` wrist-frame keypoints, ``wrist_R_distal`` from ``distal_rotations``.
+    The patches move rigidly with their distal links (the pulp is far from any joint, where
+    skinning barely blends). The vertices are stacked once here so a frame is a few array calls.
+
+    Args:
+        skeleton: The user's rest skeleton (its ``pulp_vertices``).
+        fingers: The fingers paired with the thumb, order of ``gaps``' output.
     """
-    def patch(finger: str) -> np.ndarray:
-        i = FINGERS.index(finger)
-        return wrist_kp[_DISTAL_KP[i]] + skeleton.pulp_vertices[i] @ wrist_R_distal[i].T
 
-    thumb = patch("thumb")
-    out = np.empty(len(fingers))
-    for k, f in enumerate(fingers):
-        d = thumb[:, None, :] - patch(f)[None, :, :]
-        out[k] = np.sqrt(np.einsum("ijk,ijk->ij", d, d).min())
-    return out
+    def __init__(self, skeleton: HumanSkeleton, fingers: list[str]) -> None:
+        index = [FINGERS.index(f) for f in fingers]
+        sizes = [len(skeleton.pulp_vertices[i]) for i in index]
+        self._owner = np.repeat(index, sizes)
+        self._vertices = np.concatenate([skeleton.pulp_vertices[i] for i in index])[:, :, None]
+        self._starts = np.cumsum([0] + sizes[:-1])
+        self._thumb = skeleton.pulp_vertices[FINGERS.index("thumb")]
+        self._thumb_kp = _DISTAL_KP[FINGERS.index("thumb")]
+
+    def gaps(self, wrist_kp: np.ndarray, wrist_R_distal: np.ndarray) -> np.ndarray:
+        """``(F,)`` closest approach of the thumb patch to each finger's patch, m (0 when they touch).
+
+        ``wrist_kp (21, 3)`` wrist-frame keypoints, ``wrist_R_distal (5, 3, 3)`` from ``distal_rotations``.
+        """
+        # Both patches relative to the thumb's distal joint, so |a|² + |b|² − 2a·b stays well conditioned.
+        thumb = self._thumb @ wrist_R_distal[0].T
+        others = (wrist_kp[_DISTAL_KP[self._owner]] - wrist_kp[self._thumb_kp]) + np.matmul(wrist_R_distal[self._owner], self._vertices)[:, :, 0]
+        d2 = np.einsum("ij,ij->i", thumb, thumb)[:, None] + np.einsum("ij,ij->i", others, others)[None, :] - 2.0 * (thumb @ others.T)
+        return np.sqrt(np.maximum(np.minimum.reduceat(d2.min(axis=0), self._starts), 0.0))
 
 
-def scaled_targets(
-    wrist_kp: np.ndarray,
-    fingers: list[tuple[str, str]],
-    skeleton: HumanSkeleton,
-    palm_R_human: np.ndarray,
-    robot_base: dict[str, np.ndarray],
-    scale: dict[str, float],
-) -> dict[str, np.ndarray]:
-    """Robot fingertip targets in the palm frame, m.
+def scaled_targets(wrist_kp: np.ndarray, base_kp: np.ndarray, tip_kp: np.ndarray, palm_R_human: np.ndarray,
+                   robot_base: np.ndarray, scale: np.ndarray) -> np.ndarray:  # fmt: skip
+    """``(F, 3)`` robot fingertip targets in the palm frame, m.
 
-    Each robot finger's target is its base plus the driving human finger's
-    base→tip vector (wrist frame), turned into the palm frame and scaled by
-    robot/human finger length: ``palm_p_tip = palm_p_base + s · palm_R_human · (h_tip − h_base)``.
+    Each robot finger's target is its base plus the driving human finger's base→tip vector
+    (wrist frame), turned into the palm frame and scaled by robot/human finger length:
+    ``palm_p_tip = palm_p_base + s · palm_R_human · (h_tip − h_base)``.
 
     Args:
         wrist_kp: ``(21, 3)`` keypoints in the wrist frame, m.
-        fingers: ``(robot finger, human finger)`` pairs.
-        skeleton: The user's rest skeleton.
+        base_kp, tip_kp: ``(F,)`` keypoint indices of each driving human finger's base and tip.
         palm_R_human: ``(3, 3)`` rotation from the human wrist frame to the robot palm frame.
-        robot_base: Robot finger → ``(3,)`` base joint position in the palm frame, m.
-        scale: Robot finger → length ratio robot/human.
+        robot_base: ``(F, 3)`` each robot finger's base in the palm frame, m.
+        scale: ``(F,)`` length ratio robot/human of each finger.
     """
-    out = {}
-    for robot_finger, human in fingers:
-        base_kp, *_, tip_kp = FINGER_KEYPOINTS[human]
-        v = wrist_kp[tip_kp] - wrist_kp[base_kp]
-        out[robot_finger] = robot_base[robot_finger] + scale[robot_finger] * (palm_R_human @ v)
-    return out
+    return robot_base + scale[:, None] * ((wrist_kp[tip_kp] - wrist_kp[base_kp]) @ palm_R_human.T)

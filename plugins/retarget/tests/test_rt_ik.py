@@ -13,9 +13,9 @@ from fsglove_retarget.collision import FingerCollisionLimit, finger_bodies, fing
 from fsglove_retarget.config import leap_config
 from fsglove_retarget.ik import DiffIK, JointPostureTask, TipPositionTask
 from fsglove_retarget.metrics import commanded_kinematics, tip_reach_floor
-from fsglove_retarget.pads import closest_points, closest_points_one_to_many
+from fsglove_retarget.pads import capsule_gap
 from fsglove_retarget.retargeter import MinkRetargeter, RetargetOptions
-from fsglove_retarget.robot import chain_points, load_robot, tip_positions
+from fsglove_retarget.robot import chain_points, load_robot, pad_segments, tip_positions
 from fsglove_retarget.simulated import hand_frames
 
 
@@ -80,16 +80,35 @@ def test_step_keeps_joint_limits_and_reports_infeasible(leap) -> None:
         DiffIK(leap.model, 0.0, np.ones(leap.model.nv), 1e-5)
 
 
-def test_scalar_closest_points_match_the_batched_ones() -> None:
+def test_pad_pairs_gaps_are_the_capsule_gaps_and_their_jacobians_the_gradients(leap) -> None:
+    fingers = ["index", "middle", "ring"]
+    pairs = PadPairs(leap, "thumb", fingers)
+    conf = mink.Configuration(leap.model)
     rng = np.random.default_rng(4)
-    for _ in range(200):
-        a0, a1 = rng.normal(size=3), rng.normal(size=3)
-        b0, b1 = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
-        b1[0] = b0[0] + 2.0 * (a1 - a0)  # parallel to a
-        b0[1], b1[1] = a0 + 0.5 * (a1 - a0), a0 + 0.5 * (a1 - a0) + rng.normal(size=3)  # touching a
-        expected = closest_points(a0[None], a1[None], b0, b1)
-        for got, want in zip(closest_points_one_to_many(a0, a1, b0, b1), expected):
-            np.testing.assert_allclose(got, want, atol=1e-12)
+    apart = touching = 0
+    for _ in range(300):
+        named = rng.uniform(leap.lower, leap.upper)
+        conf.update(leap.qpos_from_named(named))
+        pairs.update(conf)
+        segments = pad_segments(leap, conf.data)
+        t0, t1, rt = segments["thumb"]
+        for k, f in enumerate(fingers):
+            f0, f1, rf = segments[f]
+            assert pairs.gap[k] == pytest.approx(float(capsule_gap(t0, t1, rt, f0, f1, rf)), abs=1e-12)
+        apart += int((pairs.gap > 0).sum())
+        touching += int((pairs.gap < 0).sum())
+        # Central differences of the gaps along a random joint direction (both signs of gap).
+        direction = rng.normal(size=leap.model.nv)
+        step = 1e-6
+        gaps = []
+        for sign in (1.0, -1.0):
+            probe = mink.Configuration(leap.model)
+            probe.update(conf.data.qpos + sign * step * direction)
+            other = PadPairs(leap, "thumb", fingers)
+            other.update(probe)
+            gaps.append(other.gap.copy())
+        np.testing.assert_allclose(pairs.jacobian @ direction, (gaps[0] - gaps[1]) / (2 * step), atol=1e-6)
+    assert apart > 100 and touching > 5, (apart, touching)
 
 
 def test_collision_pairs_are_pads_against_other_fingers(leap) -> None:
