@@ -75,14 +75,13 @@ class HumanSkeleton:
     Attributes:
         rest_keypoints: ``(21, 3)`` rest keypoints, wrist frame (x-mirrored when ``mirrored``), m.
         finger_length: Finger → summed bone length base→tip, m.
-        pulp_offset: ``(5, 3)`` fingertip pulp centroid relative to the distal joint, distal link rest frame of the hand's own model, m (``FINGERS`` order).
-        pulp_vertices: Per finger (``FINGERS`` order) ``(V, 3)`` pulp patch vertices relative to the distal joint, same frame, m.
+        pulp_vertices: Per finger (``FINGERS`` order) ``(V, 3)`` pulp patch vertices relative to the distal joint,
+            in the distal link's rest frame of the hand's own model (never mirrored), m.
         mirrored: True when the skeleton was x-mirrored to match a robot of the other side.
     """
 
     rest_keypoints: np.ndarray
     finger_length: dict[str, float]
-    pulp_offset: np.ndarray
     pulp_vertices: tuple[np.ndarray, ...]
     mirrored: bool
 
@@ -94,10 +93,9 @@ def human_skeleton(model: HandModelData, betas: np.ndarray, mirror: bool = False
     rest = kp - joints[KP_WRIST]
     lengths = {f: float(np.linalg.norm(np.diff(rest[list(FINGER_KEYPOINTS[f])], axis=0), axis=1).sum()) for f in FINGERS}
     patches = tuple(hand.v_shaped[model.vertex_groups[f"pulp_{f}"]] - hand.joints_rest[FINGER_JOINTS[f][2]] for f in FINGERS)
-    pulp = np.array([p.mean(0) for p in patches])
     if mirror:
         rest = rest * MIRROR_X
-    return HumanSkeleton(rest, lengths, pulp, patches, mirror)
+    return HumanSkeleton(rest, lengths, patches, mirror)
 
 
 def distal_rotations(pose: np.ndarray) -> np.ndarray:
