@@ -33,7 +33,16 @@ Each sequence's tip error floor (``metrics.tip_reach_floor``: how far the refere
 the nearest tips the robot's joint limits allow) is printed and written as ``_info.tip_floor_mm``:
 the part of every system's tip error that is the robot's workspace, not the system.
 
-Run: ``python benchmarks/bench_retarget.py [--json PATH]``.
+With ``--callgrind`` it also counts, under valgrind callgrind (deterministic, independent of
+load; ``apt-get install -y valgrind``, which ``make bench`` runs), the instructions of mink's
+frame's own solve in the live order (``step(frame, refine=False)``, the reseed after it
+uncounted) on every 8th frame of the bench subject's sequence, the others run uncounted in
+between so each counted frame starts where the live loop would (``command_instructions_per_frame``
+in the JSON). Callgrind collects only inside ``functools.partial`` calls
+(``--toggle-collect=partial_vectorcall``) and the counted steps are the only such calls the
+child makes.
+
+Run: ``python benchmarks/bench_retarget.py [--json PATH] [--callgrind]``.
 """
 
 from __future__ import annotations
@@ -44,7 +53,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
@@ -198,10 +213,58 @@ def run(model, betas: np.ndarray, rng: np.random.Generator, with_baselines: bool
     return rows, info
 
 
+CALLGRIND_STRIDE = 8
+"""Every this many frames, one is counted under callgrind."""
+
+
+def _callgrind_child() -> None:
+    """The bench subject's sequence in the live order; every ``CALLGRIND_STRIDE``-th step through a partial."""
+    model = load_hand_model("right")
+    rng = np.random.default_rng(5)
+    betas = rng.normal(0.0, 1.0, 10)
+    poses, wrist = sequence(model, betas, rng)
+    frames = hand_frames(model, betas, poses, wrist)
+    rt = MinkRetargeter("leap_right", model)
+    rt.prepare()
+    counted = functools.partial(rt.step)
+    n = 0
+    for k, frame in enumerate(frames):
+        if k % CALLGRIND_STRIDE == 0:
+            counted(frame, refine=False)
+            n += 1
+        else:
+            rt.step(frame, refine=False)
+        rt.refine()
+    print(f"BENCH {n}", file=sys.stderr)
+
+
+def command_instructions() -> float | None:
+    """Instructions per counted frame of mink's own solve (``_callgrind_child``), or ``None`` without valgrind."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        return None
+    with tempfile.TemporaryDirectory() as folder:
+        out = os.path.join(folder, "cg.out")
+        cmd = [valgrind, "--tool=callgrind", "--collect-atstart=no", "--toggle-collect=partial_vectorcall",
+               f"--callgrind-out-file={out}", sys.executable, __file__, "--_callgrind-child"]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise RuntimeError(f"callgrind run failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        with open(out, encoding="utf-8", errors="replace") as fh:
+            total = int(re.search(r"^(?:summary|totals):\s*(\d+)", fh.read(), re.M).group(1))
+    frames = int(next(line.split()[1] for line in proc.stderr.splitlines() if line.startswith("BENCH ")))
+    return total / frames
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", metavar="PATH", help="write the per-system results as JSON")
+    parser.add_argument("--callgrind", action="store_true", help="also count the instructions of mink's own solve (valgrind)")
+    parser.add_argument("--_callgrind-child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args._callgrind_child:
+        _callgrind_child()
+        return 0
     model = load_hand_model("right")
     rng = np.random.default_rng(5)
     rows, info = run(model, rng.normal(0.0, 1.0, 10), rng, with_baselines=True)
@@ -247,6 +310,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'system':42s} " + " ".join(f"{f'{lo:.0f}-{hi:.0f}':>6s}" for lo, hi, _, _ in bins))
     for name, r in rows.items():
         print(f"{name:42s} " + " ".join(f"{med:6.1f}" for _, _, med, _ in r["gap_curve"]))
+    if args.callgrind:
+        instructions = command_instructions()
+        if instructions is None:
+            print("valgrind not installed (apt-get install -y valgrind): instruction count skipped")
+        else:
+            info["command_instructions_per_frame"] = instructions
+            print(f"mink's own solve, live order, under callgrind: {instructions / 1e6:.2f} M instructions per frame "
+                  f"(every {CALLGRIND_STRIDE}th frame of the bench subject)")  # fmt: skip
     if args.json:
         out = {name: {k: r[k] for k in KEYS + COMMAND_KEYS if k in r} for name, r in rows.items()}
         out["_info"] = info
