@@ -140,11 +140,12 @@ class DiffIK:
         upper = np.minimum(self.limit_gain * (self.upper - q), self.max_step)
         lower = np.maximum(self.limit_gain * (self.lower - q), -self.max_step)
         rows, up, low = [], [upper], [lower]
+        n_inequalities = self.nv
         if G is not None and len(G):
             rows.append(G)
             up.append(h)
             low.append(np.full(len(G), -_INF))
-        n_inequalities = self.nv + sum(len(r) for r in rows)
+            n_inequalities += len(G)
         for task in equalities:
             J = task.compute_jacobian(configuration)
             b = -task.gain * task.compute_error(configuration)

@@ -119,6 +119,7 @@ class PulpPatches:
         index = [FINGERS.index(f) for f in fingers]
         sizes = [len(skeleton.pulp_vertices[i]) for i in index]
         self._owner = np.repeat(index, sizes)
+        self._owner_kp = _DISTAL_KP[self._owner]
         self._vertices = np.concatenate([skeleton.pulp_vertices[i] for i in index])[:, :, None]
         self._starts = np.cumsum([0] + sizes[:-1])
         self._thumb = skeleton.pulp_vertices[FINGERS.index("thumb")]
@@ -131,7 +132,7 @@ class PulpPatches:
         """
         # Both patches relative to the thumb's distal joint, so |a|² + |b|² − 2a·b stays well conditioned.
         thumb = self._thumb @ wrist_R_distal[0].T
-        others = (wrist_kp[_DISTAL_KP[self._owner]] - wrist_kp[self._thumb_kp]) + np.matmul(wrist_R_distal[self._owner], self._vertices)[:, :, 0]
+        others = (wrist_kp[self._owner_kp] - wrist_kp[self._thumb_kp]) + np.matmul(wrist_R_distal[self._owner], self._vertices)[:, :, 0]
         d2 = np.einsum("ij,ij->i", thumb, thumb)[:, None] + np.einsum("ij,ij->i", others, others)[None, :] - 2.0 * (thumb @ others.T)
         return np.sqrt(np.maximum(np.minimum.reduceat(d2.min(axis=0), self._starts), 0.0))
 
