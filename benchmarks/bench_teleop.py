@@ -99,6 +99,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     parser.add_argument("--record", help="also run fsglove teleop's sinks: the status line and --record into this .mcap")
     parser.add_argument("--reseed", choices=("after", "inline"), default="after",
                         help="the pinch reseed after the goal is written (fsglove teleop, default) or inside the retargeter's step")
+    parser.add_argument("--command-iterations", default="1", choices=("1", "all"),
+                        help="IK iterations before the goal with the reseed after it: the first (default), the rest after the "
+                             "goal; or all of them")  # fmt: skip
     args = parser.parse_args(argv)
 
     from fsglove_exporters.simdata import simulate_glove_frames
@@ -106,7 +109,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     rec = simulate_glove_frames("right", duration_s=args.duration, rate_hz=int(args.rate), seed=1)
     model = load_hand_model("right")
     tracker = _Timed(HandTracker(rec.profile, model), "process")
-    retargeter = _Timed(load(GROUP_RETARGETERS, "mink")("leap_right", model), "step")
+    from fsglove_retarget.retargeter import RetargetOptions
+
+    options = RetargetOptions(command_iterations=1 if args.command_iterations == "1" else None)
+    retargeter = _Timed(load(GROUP_RETARGETERS, "mink")("leap_right", model, options), "step")
     sim = subprocess.Popen([sys.executable, "-m", "fsglove_sdk.cli.main", "sim-leap", "--duration", str(args.duration + 60)],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
     try:
@@ -200,7 +206,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
           f"watchdog {bus['watchdog']} (torque {bus['torque']})")  # fmt: skip
     where = f"after each goal, within {REFINE_WITHIN_S * 1e3:g} ms of the frame's arrival" if args.reseed == "after" else "inside the step"
     print(f"pinch reseeds ({where}): "
-          f"{retargeter.reseed_tries} tried, {retargeter.reseeded} kept, {retargeter.refines_cut} cut by the deadline")  # fmt: skip
+          f"{retargeter.reseed_tries} tried, {retargeter.reseeded} kept, {retargeter.refines_cut} cut by the deadline; "
+          f"commands with all IK iterations before the goal (a pad too deep after the first): {retargeter.commands_finished}")  # fmt: skip
     if args.record:
         print(f"sinks: dropped {report.sink_dropped}, errors {report.sink_errors or 'none'}")
     gc_counts = {g: gc_pauses.summary(g) for g in range(3)}
@@ -210,7 +217,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     rest = rows["everything but the retargeter"]
     result = {
         "frames": report.frames_out, "rate_hz": args.rate, "duration_s": args.duration, "record": bool(args.record),
-        "reseed": args.reseed,
+        "reseed": args.reseed, "command_iterations": args.command_iterations, "commands_finished": retargeter.commands_finished,
         "frame_to_goal_p50_ms": total[0], "frame_to_goal_p99_ms": total[1], "frame_to_goal_max_ms": total[2],
         "frame_to_stages_end_p50_ms": stages[0], "frame_to_stages_end_p99_ms": stages[1],
         "tracker_p50_ms": rows["tracker (HandTracker.process)"][0], "retarget_p50_ms": rows["retarget (mink)"][0],

@@ -18,9 +18,10 @@ follow (fingertip ``TipPositionTask``, ``JointPostureTask``, joint and step limi
 ``ik.DiffIK`` solves the QP ``mink.solve_ik`` would pose), warm started from the
 previous frame.
 
-Live use: ``step(frame, refine=False)`` leaves the pinch reseed (the slow part of a
-frame, a second solve) for ``refine``, which a live loop calls once the frame's command
-has gone out; what it finds is the next frame's warm start.
+Live use: ``step(frame, refine=False)`` commands the frame's first IK iteration and
+leaves the rest of its solve and the pinch reseed (the slow part of a frame, a second
+solve) for ``refine``, which a live loop calls once the frame's command has gone out;
+what they find is the next frame's warm start.
 """
 
 from __future__ import annotations
@@ -69,6 +70,10 @@ SEED_ITERATIONS = 200
 SEED_MAX_DEPTH_M = 0.001
 """A posture reached from a pinch seed is taken only if no pad is deeper than this in another finger, m."""
 
+COMMAND_MAX_DEPTH_M = 0.0005
+"""A command cut to ``command_iterations`` with a pad deeper than this (in a pad or another finger)
+runs its remaining iterations before it goes out, m: one linearised step can overshoot a surface."""
+
 
 @dataclass(frozen=True)
 class RetargetOptions:
@@ -102,6 +107,10 @@ class RetargetOptions:
             stopped against another link of the hand), solve the frame again from the robot's own
             contact posture for that pinch and keep whichever lands nearer the gap.
         reseed_step_rad: Largest move of any joint toward that contact posture in one frame, rad.
+        command_iterations: IK iterations of the frame's own solve in ``step(frame, refine=False)``;
+            the rest of ``iterations`` run in ``refine``, before the reseed, so the next frame's warm
+            start is the same (unless the command would leave a pad deeper than
+            ``COMMAND_MAX_DEPTH_M``: then they run before it). None: all ``iterations`` before the command.
     """
 
     iterations: int = 2
@@ -125,10 +134,13 @@ class RetargetOptions:
     max_reach: float = 1.2
     reseed_pinch: bool = True
     reseed_step_rad: float = 0.15
+    command_iterations: int | None = 1
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
             raise ValueError(f"RetargetOptions.iterations must be ≥ 1, got {self.iterations}")
+        if self.command_iterations is not None and not 1 <= self.command_iterations <= self.iterations:
+            raise ValueError(f"RetargetOptions.command_iterations must be in [1, iterations], got {self.command_iterations}")
         if not 0.0 < self.aperture_full_m < self.aperture_release_m:
             raise ValueError(f"RetargetOptions: need 0 < aperture_full_m < aperture_release_m, got {self.aperture_full_m}, {self.aperture_release_m}")
         if not 0.0 < self.aperture_scale < 10.0 or not 0.0 < self.contact_gain <= 1.0:
@@ -292,8 +304,11 @@ class MinkRetargeter(Retargeter):
         self.reseeded = 0
         """Of those, the frames that kept the second solve."""
         self.refines_cut = 0
-        """Deferred reseeds (``refine``) that their deadline cut short or skipped."""
-        self._pending: tuple[np.ndarray, list[mink.Task], dict[str, float], dict[str, float]] | None = None
+        """Deferred work (``refine``: owed iterations, reseeds) that its deadline cut short or skipped."""
+        self.commands_finished = 0
+        """Frames of ``step(frame, refine=False)`` that ran all ``iterations`` before the command,
+        because after ``command_iterations`` a pad was deeper than ``COMMAND_MAX_DEPTH_M``."""
+        self._pending: tuple[np.ndarray, list[mink.Task], dict[str, float], dict[str, float], int] | None = None
         self.relaxed_steps = 0
         """IK steps whose collision rows could not all push interpenetrating pairs apart, solved
         again asking only that none goes deeper."""
@@ -435,8 +450,9 @@ class MinkRetargeter(Retargeter):
     def step(self, frame: Any, refine: bool = True) -> RetargetResult:
         """Retarget one ``HandFrame``; never raises on bad frame content (the output is held and flagged).
 
-        With ``refine=False`` a pinch reseed the frame needs is not solved here but left for
-        ``refine`` (until the next ``step``): the result comes from the frame's own solve.
+        With ``refine=False`` the result comes from the frame's first ``command_iterations``; the
+        rest of its iterations and a pinch reseed it needs are left for ``refine`` (until the next
+        ``step``), so call ``refine`` between frames.
         """
         t_ns = int(getattr(frame, "frame_time_ns", 0) or 0)
         self._pending = None
@@ -471,12 +487,18 @@ class MinkRetargeter(Retargeter):
                 tasks.append(task)
         ok = True
         start = data.qpos.copy()
+        now = self.options.iterations if refine or self.options.command_iterations is None else self.options.command_iterations
         try:
-            self._solve(tasks, self.options.iterations)
+            _, converged = self._solve(tasks, now)
+            owed = 0 if converged else self.options.iterations - now
+            if owed and self._deepest_m() < -COMMAND_MAX_DEPTH_M:
+                self.commands_finished += 1
+                self._solve(tasks, owed)
+                owed = 0
             if self.options.reseed_pinch and refine:
                 self._reseed(start, tasks, weights, distances)
-            elif self.options.reseed_pinch:
-                self._pending = (start, tasks, weights, distances)
+            elif self.options.reseed_pinch or owed:
+                self._pending = (start, tasks, weights, distances, owed)
         except mink.NoSolutionFound:
             ok = False
             self.solver_failures += 1
@@ -507,7 +529,7 @@ class MinkRetargeter(Retargeter):
                 self._seed(f)
 
     def refine(self, deadline_ns: int | None = None) -> None:
-        """Solve the pinch reseed the last ``step(frame, refine=False)`` left, from where that frame ended.
+        """Run what the last ``step(frame, refine=False)`` left: its owed IK iterations, then the pinch reseed.
 
         What it keeps becomes the next frame's warm start; the result already returned is not
         changed. Past ``deadline_ns`` (``time.monotonic_ns`` clock) no new IK iteration starts, so
@@ -515,23 +537,28 @@ class MinkRetargeter(Retargeter):
         """
         if self._pending is None:
             return
-        start, tasks, weights, distances = self._pending
+        start, tasks, weights, distances, owed = self._pending
         self._pending = None
         try:
-            self._reseed(start, tasks, weights, distances, deadline_ns)
+            if owed and self._solve(tasks, owed, deadline_ns)[0] == 0:
+                self.refines_cut += 1
+                return
+            if self.options.reseed_pinch:
+                self._reseed(start, tasks, weights, distances, deadline_ns)
         except mink.NoSolutionFound:
             self.solver_failures += 1
             self._conf.update(self.hand.qpos_from_named(self._last))
 
-    def _solve(self, tasks: list[mink.Task], iterations: int, deadline_ns: int | None = None) -> bool:
+    def _solve(self, tasks: list[mink.Task], iterations: int, deadline_ns: int | None = None) -> tuple[int, bool]:
         """Up to ``iterations`` IK steps from the current configuration, with every limit.
 
-        No step starts after ``deadline_ns`` (``time.monotonic_ns``); False when none could.
+        No step starts after ``deadline_ns`` (``time.monotonic_ns``). Returns the steps taken and
+        whether the last one converged (moved no joint more than ``converged_rad``).
         """
         data = self._conf.data
         for k in range(iterations):
             if deadline_ns is not None and time.monotonic_ns() > deadline_ns:
-                return k > 0
+                return k, False
             rows = [c for c in (lim.compute_qp_inequalities(self._conf, _DT) for lim in self._limits) if not c.inactive]
             G = np.vstack([c.G for c in rows]) if rows else None
             h = np.concatenate([c.h for c in rows]) if rows else None
@@ -547,8 +574,8 @@ class MinkRetargeter(Retargeter):
                 dq = self._ik.step(self._conf, tasks, G, np.maximum(h, 0.0), self._constraints)
             self._conf.update(data.qpos + dq)
             if np.abs(dq).max() < self.options.converged_rad:
-                break
-        return True
+                return k + 1, True
+        return iterations, False
 
     def _reseed(self, start: np.ndarray, tasks: list[mink.Task], weights: Mapping[str, float], distances: Mapping[str, float],
                 deadline_ns: int | None = None) -> None:  # fmt: skip
@@ -582,7 +609,7 @@ class MinkRetargeter(Retargeter):
             q[joints] += np.clip(seed[joints] - start[joints], -self.options.reseed_step_rad, self.options.reseed_step_rad)
             self._conf.update(q)
             self._aim(tasks, distances)
-            if not self._solve(tasks, self.options.iterations, deadline_ns):
+            if self._solve(tasks, self.options.iterations, deadline_ns)[0] == 0:
                 self.refines_cut += 1
                 self._conf.update(first)
                 self._aim(tasks, distances)
@@ -595,6 +622,14 @@ class MinkRetargeter(Retargeter):
             else:
                 self._conf.update(first)
             self._aim(tasks, distances)
+
+    def _deepest_m(self) -> float:
+        """Smallest signed surface distance of a pad to another finger at the current configuration, m."""
+        deepest = self._collisions.deepest_m(self._conf.data) if self._collisions is not None else np.inf
+        if self._pinch_fingers:
+            self._pairs.update(self._conf, with_jacobians=False)
+            deepest = min(deepest, float(self._pairs.gap.min()))
+        return deepest
 
     def _aim(self, tasks: list[mink.Task], distances: Mapping[str, float]) -> None:
         """Point the frame's aperture tasks from the current configuration (their direction depends on it)."""

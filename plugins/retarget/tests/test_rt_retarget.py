@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -215,7 +217,7 @@ def test_a_deferred_reseed_is_not_in_the_frames_result_and_respects_its_deadline
 
     model, frames, touching = stuck_middle_pinch
     first = int(np.argmax(touching))
-    deferred = MinkRetargeter("leap_left", model)
+    deferred = MinkRetargeter("leap_left", model, RetargetOptions(command_iterations=None))
     plain = MinkRetargeter("leap_left", model, RetargetOptions(reseed_pinch=False))
     for frame in frames[: first + 1]:
         # Same state on both as long as no reseed was kept: the frame's result is its own solve.
@@ -228,3 +230,40 @@ def test_a_deferred_reseed_is_not_in_the_frames_result_and_respects_its_deadline
     assert deferred.refines_cut > 0, "the sweep's touching frames had a reseed pending"
     deferred.refine()  # a refine cut short still consumed what was pending
     assert deferred.reseed_tries == 0
+
+
+def test_a_command_cut_to_its_first_iteration_leaves_the_next_warm_start_unchanged(right_model, motion_frames) -> None:
+    # Teleop commands the frame's first IK iteration and runs the second after the goal went out.
+    options = RetargetOptions(reseed_pinch=False)
+    cut = MinkRetargeter("leap_right", right_model, options)
+    full = MinkRetargeter("leap_right", right_model, replace(options, command_iterations=None))
+    first = MinkRetargeter("leap_right", right_model, replace(options, iterations=1))
+    behind = 0
+    for frame in motion_frames:
+        first._conf.update(cut._conf.data.qpos)
+        finished = cut.commands_finished
+        a, b, c = cut.step(frame, refine=False), full.step(frame, refine=False), first.step(frame)
+        np.testing.assert_array_equal(a.positions, b.positions if cut.commands_finished > finished else c.positions)
+        behind += not np.array_equal(a.positions, b.positions)
+        cut.refine()
+        np.testing.assert_array_equal(cut._conf.data.qpos, full._conf.data.qpos)
+    assert behind > len(motion_frames) // 2, "most frames' solves were not converged after one iteration"
+
+
+def test_a_command_cut_short_never_leaves_a_pad_deeper_than_its_bound(right_model, subject_betas) -> None:
+    # One linearised IK step can carry a pad through a surface that the next step undoes; a
+    # command cut to one iteration must not go out at that step. This motion overshoots on 5 frames.
+    from fsglove_sdk.sim import MotionSpec, generate_motion
+
+    from fsglove_retarget.retargeter import COMMAND_MAX_DEPTH_M
+
+    motion = generate_motion(MotionSpec(duration_s=3.0), np.random.default_rng(7))
+    rt = MinkRetargeter("leap_right", right_model)
+    for frame in hand_frames(right_model, subject_betas, motion.pose, motion.wrist_position, motion.times_ns):
+        finished = rt.commands_finished
+        result = rt.step(frame, refine=False)
+        if rt.commands_finished == finished:
+            depth = commanded_kinematics(rt.hand, result.positions[None], ("index", "middle", "ring"))["penetration"][0]
+            assert depth <= COMMAND_MAX_DEPTH_M + 1e-9
+        rt.refine()
+    assert rt.commands_finished > 0
