@@ -118,10 +118,11 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
             # a fixed wait could cut them off (closing 0.5 s after the writer, the suite beside
             # this test twice left 32 and 19 of the 280 ticks without a frame): the source closes
             # once every tick has made its frame, or after a deadline.
-            writer.join()
+            written.append(writer.join())
             wait_for(lambda: source.sync.counters()["frames_emitted"] >= n_ticks, 20.0)
             source.close()
 
+        written: list[tuple[np.ndarray, np.ndarray]] = []
         threading.Thread(target=close_after_the_last_tick, daemon=True).start()
         frames = list(source.frames())
         health = source.health()
@@ -156,7 +157,11 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
 
     assert len(mixed) <= 0.05 * n_ticks, f"frames mixing ticks: {mixed}"
     without = sorted(set(range(WARMUP_TICKS, n_ticks)) - set(by_tick) - mixed_ticks)
-    assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS - 2 * len(mixed), (without, source.sync.counters())
+    # The device is a process of its own: descheduled past the synchronizer's wait (seen once in
+    # the full suite, a run of ~25 ticks), it sends those ticks too late for their frames.
+    writer_late, unsent = written[0]
+    written_late = int(np.count_nonzero((writer_late > source.sync.wait_ns) | unsent))
+    assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS - 2 * len(mixed) - written_late, (without, written_late, source.sync.counters())
     # The first ticks are a warm-up: on a loaded machine the 16 threads may first be
     # scheduled late, before the per-IMU clock offsets have settled. No loss is injected there.
     extra = 0
@@ -174,8 +179,10 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
             assert np.allclose(s.quat, quat_for(k, n), atol=1e-6)
             assert np.allclose(s.gyro, (k, -n, 0.5), atol=1e-4)
         for k in expect:
-            held = max(m for m in range(n) if (k, m) not in missing)
-            assert f.samples[k].status == ImuStatus.STALE
+            held = max(m for m in range(n) if (k, m) in delivered)  # its last reading that made a frame
+            age_ms = (n - held) * PERIOD_MS  # past the 200-ms stale limit (after a device stall): MISSING
+            statuses = {ImuStatus.STALE} if age_ms < 190 else {ImuStatus.MISSING} if age_ms > 210 else {ImuStatus.STALE, ImuStatus.MISSING}
+            assert f.samples[k].status in statuses, (n, k, age_ms, f.samples[k].status)
             assert np.allclose(f.samples[k].quat, quat_for(k, held), atol=1e-6)
     sync = source.sync
     assert extra <= sync.late_dropped + sync.outside_slop + sync.superseded, (extra, sync.counters())
