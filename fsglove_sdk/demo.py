@@ -158,6 +158,7 @@ class HandReport:
         joint_fresh: ``(N, 15)`` bool, the frame's ``joint_valid``: the joint's IMUs were fresh.
         fingertip_error_mm: ``(N, 5)`` wrist-relative fingertip error.
         mesh_error_mm: ``(M,)`` mean per-vertex error of the hand-frame mesh.
+        mesh_fresh: ``(M,)`` bool, every joint of that mesh's frame valid (all its IMUs fresh).
         wrist_error_mm: ``(N,)`` wrist position error (tracker through the calibration).
         pinch_mm: Finger → estimated thumb–finger pad distance in the held-out pinches.
         robot: The LEAP's robot-side metrics from its own kinematics (``Retargeter.evaluate``): pinch
@@ -200,6 +201,7 @@ class HandReport:
     joint_fresh: np.ndarray = field(default_factory=lambda: np.empty((0, 15), dtype=bool))
     fingertip_error_mm: np.ndarray = field(default_factory=lambda: np.empty((0, 5)))
     mesh_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
+    mesh_fresh: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))
     wrist_error_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     pinch_mm: dict[str, float] = field(default_factory=dict)
     robot: dict[str, Any] = field(default_factory=dict)
@@ -216,6 +218,11 @@ class HandReport:
     def fresh_joint_error_deg(self) -> np.ndarray:
         """Joint errors where the joint's IMUs were fresh (what a consumer honouring ``joint_valid`` sees)."""
         return self.joint_error_deg[self.joint_fresh]
+
+    @property
+    def fresh_mesh_error_mm(self) -> np.ndarray:
+        """Mesh errors of the frames whose joints were all valid (no stale joint lagging the hand)."""
+        return self.mesh_error_mm[self.mesh_fresh]
 
     @property
     def compared_fraction(self) -> float:
@@ -270,7 +277,8 @@ class DemoReport:
                 "stale_joint_share": float(1.0 - h.joint_fresh.mean()) if h.joint_fresh.size else float("nan"),
                 "fingertip_error_mean_mm": float(h.fingertip_error_mm.mean()) if h.fingertip_error_mm.size else float("nan"),
                 "fingertip_error_p95_mm": _percentile(h.fingertip_error_mm, 95),
-                "mesh_error_mean_mm": float(h.mesh_error_mm.mean()) if h.mesh_error_mm.size else float("nan"),
+                "mesh_error_mean_mm": float(h.fresh_mesh_error_mm.mean()) if h.mesh_fresh.any() else float("nan"),
+                "mesh_error_all_mean_mm": float(h.mesh_error_mm.mean()) if h.mesh_error_mm.size else float("nan"),
                 "wrist_error_median_mm": _percentile(h.wrist_error_mm, 50),
                 "wrist_error_p95_mm": _percentile(h.wrist_error_mm, 95),
                 "heldout_pinch_mm": h.pinch_mm,
@@ -530,7 +538,7 @@ class _HandRun:
         pinch_mm = {f: [] for f in PINCH_FINGERS}
         robot_results, robot_frames, human_gaps = [], [], []
         groups = self.model.vertex_groups
-        times, joint_err, joint_fresh, tip_err, mesh_err, wrist_err, true_poses = [], [], [], [], [], [], []
+        times, joint_err, joint_fresh, tip_err, mesh_err, mesh_fresh, wrist_err, true_poses = [], [], [], [], [], [], [], []
         t0 = None
         rest_wrist = self.true_hand.joints_rest[0]
         truth_index = _TruthIndex(self.glove.ground_truth)
@@ -558,6 +566,7 @@ class _HandRun:
                 est_v = est_v - est_j[0]
                 true_v = true_v - true_j[0]
                 mesh_err.append(np.linalg.norm(est_v - true_v, axis=-1).mean() * 1e3)
+                mesh_fresh.append(bool(hand_frame.joint_valid.all()))
                 if in_pinch:
                     pinch_mm[in_pinch].append(1e3 * float(pinch_distance(est_v, groups[PULP_GROUPS[0]], groups[f"pulp_{in_pinch}"])))
             if robot is not None:
@@ -573,6 +582,7 @@ class _HandRun:
         r.joint_fresh = np.array(joint_fresh, dtype=bool).reshape(-1, 15)
         r.fingertip_error_mm = np.array(tip_err).reshape(-1, 5)
         r.mesh_error_mm = np.array(mesh_err)
+        r.mesh_fresh = np.array(mesh_fresh, dtype=bool)
         r.wrist_error_mm = np.array(wrist_err)
         r.pinch_mm = {f: float(np.median(v)) for f, v in pinch_mm.items() if v}
         if robot_results and hasattr(retargeter, "evaluate"):

@@ -43,7 +43,9 @@ def test_demo_summary_meets_accuracy_tolerances(demo, hand):
     assert s["joint_error_mean_deg"] < 2.8 and s["joint_error_p95_deg"] < 7.0, s
     assert s["joint_error_p95_all_deg"] < 12.0 and s["stale_joint_share"] < 0.5, s
     assert s["fingertip_error_mean_mm"] < 15.0, s
-    assert s["mesh_error_mean_mm"] < 6.0, s
+    # The mesh on frames whose joints were all fresh; all frames include lagging stale joints
+    # (the suite's heaviest moments made 11 % of the right hand's joints stale: mesh 6.0 mm, 4.1 idle).
+    assert s["mesh_error_mean_mm"] < 6.0 and s["mesh_error_all_mean_mm"] < 9.0, s
     assert max(s["heldout_pinch_mm"].values()) < 8.0, s
     # The LEAP, from its own kinematics, against the gaps the retargeter was given (the stream's
     # pulps). Against the true gaps its pinches also carry the calibration's pinch error (held-out

@@ -44,7 +44,7 @@ def summary_rows(report) -> list[tuple[str, ...]]:
     row("joint-angle error, fresh joints: mean / p95", lambda h: f"{h.fresh_joint_error_deg.mean():.2f}° / {pct(h.fresh_joint_error_deg, 95):.2f}°")
     row("  all joints p95 (share on a stale IMU)", lambda h: f"{pct(h.joint_error_deg, 95):.2f}° ({100 * (1 - h.joint_fresh.mean()):.1f}%)")
     row("fingertip error (wrist-relative) mean / p95", lambda h: f"{h.fingertip_error_mm.mean():.1f} / {pct(h.fingertip_error_mm, 95):.1f} mm")
-    row("mesh error (hand frame) mean", lambda h: f"{h.mesh_error_mm.mean():.1f} mm")
+    row("mesh error (hand frame) mean, frames with every joint fresh / all", lambda h: f"{h.fresh_mesh_error_mm.mean():.1f} / {h.mesh_error_mm.mean():.1f} mm")
     row("wrist position error median / p95", lambda h: f"{pct(h.wrist_error_mm, 50):.1f} / {pct(h.wrist_error_mm, 95):.1f} mm")
     row("held-out pinch distance (median per finger)", lambda h: " ".join(f"{v:.1f}" for v in h.pinch_mm.values()) + " mm")
     row("online refinement: largest correction", lambda h: f"{h.refinement_deg:.2f}°")
