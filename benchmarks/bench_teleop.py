@@ -4,8 +4,9 @@ The simulated bus runs in its own process (``fsglove sim-leap``), as a LEAP hand
 would be another device. Glove frames of a simulated user (60 s at 100 Hz by default) are
 handed to ``fsglove teleop``'s own pipeline at their 100 Hz times: HandTracker → mink retargeter →
 the ``leap`` output's safety layer → one Sync Write on the pty, with the telemetry Sync Read
-at 50 Hz on the same bus; the retargeter's pinch reseed runs after each goal is written, as in
-``fsglove teleop``. Latency runs from the moment a frame is due (its 100 Hz time, whether or not
+at 50 Hz on the same bus; the goal carries the retargeter's first IK iteration, and the second
+and the pinch reseed run after each goal is written, as in ``fsglove teleop``
+(``--command-iterations all``: both iterations before the goal). Latency runs from the moment a frame is due (its 100 Hz time, whether or not
 the pipeline is ready for it) to the goal packet's write having returned (the output's
 ``RobotCommand.time_ns``); "end of stages" runs on to the robot stage's return, which on every
 other frame includes the telemetry request sent behind the goal. The per-stage columns come
