@@ -6,8 +6,9 @@ handed to ``fsglove teleop``'s own pipeline at their 100 Hz times: HandTracker â
 the ``leap`` output's safety layer â†’ one Sync Write on the pty, with the telemetry Sync Read
 at 50 Hz on the same bus; the goal carries the retargeter's first IK iteration, and the second
 and the pinch reseed run after each goal is written, as in ``fsglove teleop``
-(``--command-iterations all``: both iterations before the goal). Latency runs from the moment a frame is due (its 100 Hz time, whether or not
-the pipeline is ready for it) to the goal packet's write having returned (the output's
+(``--command-iterations all``: both iterations before the goal). Latency runs from the moment
+a frame is due (its 100 Hz time, whether or not the pipeline is ready for it) to the goal
+packet's write having returned (the output's
 ``RobotCommand.time_ns``); "end of stages" runs on to the robot stage's return, which on every
 other frame includes the telemetry request sent behind the goal. The per-stage columns come
 from the same frames, so a busy machine shows up in every column at once.
