@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -244,6 +245,45 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
     assert sync.late_dropped - late_before <= NUM_IMUS * (2 + written_late), (late_before, written_late, missing, sync.counters())
     times = [f.frame_time_ns for f in frames]
     assert all(b > a for a, b in zip(times, times[1:]))
+
+
+def test_a_stopped_process_loses_nothing_that_waited_in_the_ports():
+    """The whole process is stopped for 0.3 s (SIGSTOP, as a busy machine deschedules it) while the
+    device keeps writing: the reader's wait returns empty past its timeout, the ports are full,
+    and the backlog must still come out as complete frames, not as gaps with its samples late."""
+    n_ticks = 300
+    imus = list(range(NUM_IMUS))
+    bases = {k: 5000 + 7 * k for k in imus}
+    ptys = [PtyPair() for _ in range(NUM_IMUS)]
+    try:
+        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
+        assert wait_for(lambda: all(h.connected for h in source.health()))
+        writer = TickWriter(ptys, imus, bases, n_ticks)
+        frames = []
+        consumer = threading.Thread(target=lambda: frames.extend(source.frames()), daemon=True)
+        consumer.start()
+        writer.start()
+        assert wait_for(lambda: len(frames) > 80, 20.0)
+        late_before = source.sync.late_dropped
+        stopper = subprocess.Popen([sys.executable, "-c", "import os, signal, time; "
+                                    f"os.kill({os.getpid()}, signal.SIGSTOP); time.sleep(0.3); os.kill({os.getpid()}, signal.SIGCONT)"])  # fmt: skip
+        assert stopper.wait(30) == 0
+        writer_late, unsent = writer.join()
+        time.sleep(0.5)
+        source.close()
+        consumer.join(10)
+    finally:
+        source.close()
+        for p in ptys:
+            p.close()
+    sync = source.sync
+    ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
+             for f in frames]  # fmt: skip
+    complete = {min(t) for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()}
+    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
+    missing = sorted(set(range(WARMUP_TICKS, n_ticks)) - complete)
+    assert len(missing) <= 2 + written_late, (missing, written_late, sync.counters())
+    assert sync.late_dropped - late_before <= NUM_IMUS * (1 + written_late), (missing, written_late, sync.counters())
 
 
 def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):

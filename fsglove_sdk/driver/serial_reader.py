@@ -285,9 +285,11 @@ class SerialGloveReader:
                     # backlog comes out as complete frames at their own times rather than closed
                     # after the first chunk of a few ports, the rest of it late. The ports are polled
                     # again once the lock is held: the ones that became ready while this thread waited
-                    # for it are in the first round too, so no port runs a chunk ahead of another.
-                    if ready:
-                        ready = poller.poll(0)
+                    # for it are in the first round too, so no port runs a chunk ahead of another. Also
+                    # after a wait that returned nothing: a process stopped past the wait's timeout
+                    # (a busy machine) wakes with the timeout's empty answer and ports full of data,
+                    # which the flush below would otherwise declare late.
+                    ready = poller.poll(0)
                     settle = False  # a full chunk came since the last settling wait
                     while ready:
                         backlog = False
