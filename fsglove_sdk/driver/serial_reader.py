@@ -322,7 +322,9 @@ class SerialGloveReader:
                             ready = poller.poll(0)
                         elif settle:
                             settle = False
-                            ready = poller.poll(BACKLOG_SETTLE_S)
+                            # Polled again without waiting when the wait returns nothing: stopped past
+                            # its timeout, the process wakes with an empty answer and full ports.
+                            ready = poller.poll(BACKLOG_SETTLE_S) or poller.poll(0)
                         else:
                             ready = ()
                     now = clock()
