@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -200,13 +201,25 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     assert source.frames_dropped == 0
 
 
-def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
-    """The reader thread is held up for 1.5 s (here: its lock held, as a long GIL hold or a starved
-    thread would): the 150 ticks that wait in the 16 ports come out as complete frames at their own
-    times, not as frames closed after the first chunk of a few ports with the rest dropped late."""
-    n_ticks = 400
+@dataclass
+class _Interrupted:
+    """A 16-port stream that ``interrupt`` held up part-way (``_stream_with_an_interruption``)."""
+
+    sync: object
+    frames: list
+    ticks: list[set[int]]
+    """Per frame, the ticks its fresh samples came from."""
+    written_late: int
+    """Ticks the device itself wrote later than a frame waits, or could not send (a full port)."""
+    frames_before: int
+    late_before: int
+    interrupt_result: object
+
+
+def _stream_with_an_interruption(bases: dict[int, int], n_ticks: int, frames_first: int, interrupt) -> _Interrupted:
+    """``n_ticks`` of all 16 IMUs from a device process into a ``SerialGloveSource`` (latency 150 ms);
+    once more than ``frames_first`` frames are out, ``interrupt(source)`` runs, then the stream ends."""
     imus = list(range(NUM_IMUS))
-    bases = {k: 1000 + 3 * k for k in imus}
     ptys = [PtyPair() for _ in range(NUM_IMUS)]
     try:
         source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
@@ -216,12 +229,9 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         consumer = threading.Thread(target=lambda: frames.extend(source.frames()), daemon=True)
         consumer.start()
         writer.start()
-        assert wait_for(lambda: len(frames) > 100, 20.0)
-        # A reader that starts after the writer (a busy machine) finds a backlog before the clock
-        # offset is known, and loses it late; that start-up is not what this test holds up.
+        assert wait_for(lambda: len(frames) > frames_first, 20.0)
         late_before, frames_before = source.sync.late_dropped, len(frames)
-        with source.reader._lock:
-            time.sleep(1.5)
+        result = interrupt(source)
         writer_late, unsent = writer.join()
         time.sleep(0.5)
         source.close()
@@ -230,20 +240,37 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
         source.close()
         for p in ptys:
             p.close()
+    sync = source.sync
     ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
              for f in frames]  # fmt: skip
-    complete = [t for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()]
-    held_from = max(max(t) for t in ticks[:frames_before] if t)  # the last tick out before the hold
-    sync = source.sync
+    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
+    return _Interrupted(sync, frames, ticks, written_late, frames_before, late_before, result)
+
+
+def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
+    """The reader thread is held up for 1.5 s (here: its lock held, as a long GIL hold or a starved
+    thread would): the 150 ticks that wait in the 16 ports come out as complete frames at their own
+    times, not as frames closed after the first chunk of a few ports with the rest dropped late."""
+    n_ticks = 400
+
+    def hold(source: SerialGloveSource) -> None:
+        with source.reader._lock:
+            time.sleep(1.5)
+
+    # A reader that starts after the writer (a busy machine) finds a backlog before the clock
+    # offset is known, and loses it late; that start-up is not what this test holds up.
+    run = _stream_with_an_interruption({k: 1000 + 3 * k for k in range(NUM_IMUS)}, n_ticks, 100, hold)
+    sync, ticks, written_late = run.sync, run.ticks, run.written_late
+    complete = [t for t, f in zip(ticks, run.frames) if len(t) == 1 and f.fresh.all()]
+    held_from = max(max(t) for t in ticks[: run.frames_before] if t)  # the last tick out before the hold
     # The device side can be held up too on a busy machine: ticks it wrote later than any frame
     # waits (slop + latency) may be late however the reader behaves, and a tick that found a port's
     # buffer full was never sent; none is lost to the reader's hold.
-    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
     after = [t for t in complete if min(t) > held_from]
     missing = sorted(set(range(held_from + 1, n_ticks)) - {min(t) for t in after})
     assert len(after) >= n_ticks - 1 - held_from - 10 - written_late, (len(after), held_from, written_late, missing, sync.counters())
-    assert sync.late_dropped - late_before <= NUM_IMUS * (2 + written_late), (late_before, written_late, missing, sync.counters())
-    times = [f.frame_time_ns for f in frames]
+    assert sync.late_dropped - run.late_before <= NUM_IMUS * (2 + written_late), (run.late_before, written_late, missing, sync.counters())
+    times = [f.frame_time_ns for f in run.frames]
     assert all(b > a for a, b in zip(times, times[1:]))
 
 
@@ -252,37 +279,17 @@ def test_a_stopped_process_loses_nothing_that_waited_in_the_ports():
     device keeps writing: the reader's wait returns empty past its timeout, the ports are full,
     and the backlog must still come out as complete frames, not as gaps with its samples late."""
     n_ticks = 300
-    imus = list(range(NUM_IMUS))
-    bases = {k: 5000 + 7 * k for k in imus}
-    ptys = [PtyPair() for _ in range(NUM_IMUS)]
-    try:
-        source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
-        assert wait_for(lambda: all(h.connected for h in source.health()))
-        writer = TickWriter(ptys, imus, bases, n_ticks)
-        frames = []
-        consumer = threading.Thread(target=lambda: frames.extend(source.frames()), daemon=True)
-        consumer.start()
-        writer.start()
-        assert wait_for(lambda: len(frames) > 80, 20.0)
-        late_before = source.sync.late_dropped
+
+    def stop(source: SerialGloveSource) -> float:
         # The helper reports how long the stop really lasted: on a busy machine its own sleep runs over.
         stopper = subprocess.Popen([sys.executable, "-c", "import os, signal, time; t = time.monotonic(); "
                                     f"os.kill({os.getpid()}, signal.SIGSTOP); time.sleep(0.3); os.kill({os.getpid()}, signal.SIGCONT); "
                                     "print(time.monotonic() - t)"], stdout=subprocess.PIPE, text=True)  # fmt: skip
-        stopped_s = float(stopper.communicate(timeout=30)[0])
-        writer_late, unsent = writer.join()
-        time.sleep(0.5)
-        source.close()
-        consumer.join(10)
-    finally:
-        source.close()
-        for p in ptys:
-            p.close()
-    sync = source.sync
-    ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
-             for f in frames]  # fmt: skip
-    complete = {min(t) for t, f in zip(ticks, frames) if len(t) == 1 and f.fresh.all()}
-    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
+        return float(stopper.communicate(timeout=30)[0])
+
+    run = _stream_with_an_interruption({k: 5000 + 7 * k for k in range(NUM_IMUS)}, n_ticks, 80, stop)
+    sync, written_late, stopped_s = run.sync, run.written_late, run.interrupt_result
+    complete = {min(t) for t, f in zip(run.ticks, run.frames) if len(t) == 1 and f.fresh.all()}
     missing = sorted(set(range(WARMUP_TICKS, n_ticks)) - complete)
     if stopped_s > 0.6:
         # Once, in the full suite, every tick after the stop lacked a complete frame (late 1025); how
@@ -290,7 +297,7 @@ def test_a_stopped_process_loses_nothing_that_waited_in_the_ports():
         # limit are not what this test covers (docs/data-model.md).
         pytest.skip(f"the process was stopped for {stopped_s:.2f} s, not 0.3 s (a busy machine)")
     assert len(missing) <= 2 + written_late, (missing, written_late, stopped_s, sync.counters())
-    assert sync.late_dropped - late_before <= NUM_IMUS * (1 + written_late), (missing, written_late, stopped_s, sync.counters())
+    assert sync.late_dropped - run.late_before <= NUM_IMUS * (1 + written_late), (missing, written_late, stopped_s, sync.counters())
 
 
 def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):
