@@ -22,7 +22,12 @@ whose IMUs all run at the same nominal rate:
   ``max_latency``: a persistent delay costs latency, not data.
 * An IMU with no sample in a frame is marked not fresh and carries its last
   value and age; once that age passes ``stale_limit`` its status is MISSING,
-  and it no longer holds frames back.
+  and it no longer holds frames back. Silence is judged on the receipt clock
+  too: an IMU still holds frames back while less than ``stale_limit`` of
+  receipts (any IMU's, each gap between them counted as at most two periods)
+  passed since its own last one. After a stall of the reader the ports' backlogs
+  arrive one after another; without this, the first port's backlog would run
+  ahead of the others, declare them gone and close its frames without them.
 * The grid phase follows the mean arrival phase of all samples (a first-order
   loop, faster while far off), so host/device rate mismatch does not walk the
   grid off the samples and a grid anchored on a delayed first sample recovers.
@@ -253,7 +258,12 @@ class ImuSynchronizer:
         self._recent_dev: list[deque[int]] = [deque(maxlen=_DUP_HISTORY) for _ in range(NUM_IMUS)]
         self._offset: list[int | None] = [None] * NUM_IMUS
         self._last_dev: list[int] = [0] * NUM_IMUS
-        self._last_host: list[int] = [0] * NUM_IMUS
+        # Receipt clock: host time less the part of each gap between two receipts past two periods
+        # (a stall of the reader, not silence of the IMUs); per IMU, its time at the IMU's last receipt.
+        self._rx_host = 0
+        self._rx_skipped = 0
+        self._rx_gap_cap = 2 * period
+        self._last_rx: list[int] = [0] * NUM_IMUS
         self._expected_set = frozenset(expected)
         # Every IMU expected: frames where all are fresh (nearly all of them) take a short path.
         self._all16 = len(expected) == NUM_IMUS
@@ -320,19 +330,25 @@ class ImuSynchronizer:
             self.duplicates += 1
             return
         host = entry[0]
+        gap = host - self._rx_host
+        if gap > 0:
+            self._rx_host = host
+            if gap > self._rx_gap_cap:
+                self._rx_skipped += gap - self._rx_gap_cap
+        rx = host - self._rx_skipped
         # Clock offset: a running minimum of host - device follows the transport-latency floor.
-        # An upward leak of 1/_OFFSET_LEAK_DIV of the time elapsed on both clocks lets it follow
-        # clock drift; a backlog delivered at once after a reader stall elapses no host time, so
-        # its samples keep the offset the stream had. Device time stepping back further than any
-        # sample could still be placed is a device clock restart. A jump of the offset alone is
-        # not: after a stall the backlog's device times run on, and re-keying it on its receipt
-        # would present seconds-old samples as fresh.
+        # An upward leak of 1/_OFFSET_LEAK_DIV of the time elapsed on both clocks (the device's and
+        # the receipt clock) lets it follow clock drift; a backlog delivered at once after a reader
+        # stall elapses no receipt time, so its samples keep the offset the stream had. Device time
+        # stepping back further than any sample could still be placed is a device clock restart. A
+        # jump of the offset alone is not: after a stall the backlog's device times run on, and
+        # re-keying it on its receipt would present seconds-old samples as fresh.
         off = host - dev
         est = self._offset[k]
         last_dev = self._last_dev[k]
-        elapsed = min(dev - last_dev, host - self._last_host[k])
+        elapsed = min(dev - last_dev, rx - self._last_rx[k])
         self._last_dev[k] = dev
-        self._last_host[k] = host
+        self._last_rx[k] = rx
         if est is None or off < est or last_dev - dev > self._horizon:
             est = off
         else:
@@ -455,16 +471,19 @@ class ImuSynchronizer:
                 out.append(frame)
 
     def _needed_mask(self, t: int) -> int:
-        """Bits of the expected IMUs still live at time ``t`` (those a frame waits for)."""
+        """Bits of the expected IMUs still live at time ``t`` (those a frame waits for): seen within
+        the stale limit before ``t``, or received within the stale limit of the receipt clock."""
         mask = 0
         startup = t - self._start_ns <= self.stale_limit_ns
         limit = self.stale_limit_ns
         seen = self._last_seen
-        if self._all16 and (startup or (None not in seen and t - min(seen) <= limit)):
+        rx_since = self._rx_host - self._rx_skipped - limit
+        rx_at = self._last_rx
+        if self._all16 and (startup or (None not in seen and (t - min(seen) <= limit or min(rx_at) >= rx_since))):
             return _FULL_MASK
         for k in self.imus:
             last = seen[k]
-            if startup or (last is not None and t - last <= limit):
+            if startup or (last is not None and (t - last <= limit or rx_at[k] >= rx_since)):
                 mask |= 1 << k
         return mask
 

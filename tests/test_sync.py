@@ -409,3 +409,29 @@ def test_recurring_reader_stalls_raise_the_wait_instead_of_losing_data():
     assert SLOP + stall // 2 <= sync.wait_ns <= SLOP + sync.max_latency_ns
     times = [f.frame_time_ns for f in frames]
     assert all(b > a for a, b in zip(times, times[1:]))
+
+
+def test_backlogs_read_port_after_port_after_a_stop_lose_nothing():
+    """The process is stopped 300 ms (longer than the stale limit) with no flush, then its ports'
+    backlogs are read one port after the other: the first port's backlog must not declare the
+    others gone (they were only not read yet), and no IMU may be shut out of the frames after it."""
+    sync = make_sync(latency_ns=150_000_000)
+    out = run(sync, stream(20))
+    stop_end = T0 + 50 * P
+    backlog = [sample(k, n, host=stop_end + k * 100_000 + n * 1000) for k in range(NUM_IMUS) for n in range(20, 50)]
+    out += run(sync, backlog)
+    out += run(sync, stream(120)[50 * NUM_IMUS :], T0 + 130 * P)
+    assert [f.seq for f in out] == list(range(120))
+    assert all(f.fresh.all() for f in out), [int(f.fresh.sum()) for f in out]
+    assert sync.late_dropped == 0 and sync.stale_imu_slots == 0
+
+
+def test_an_imu_that_stops_while_the_others_stream_stops_holding_frames_after_the_stale_limit():
+    """The receipt clock that keeps a not-yet-read port live runs with the others' receipts: an IMU
+    that really went silent is let go after the stale limit, as before."""
+    sync = make_sync(latency_ns=150_000_000)
+    samples = [s for s in stream(100) if not (s.imu == 3 and s.seq >= 30)]
+    out = run(sync, samples)
+    # Frames close on their own (not at a deadline) once IMU 3's silence passed the stale limit.
+    assert len(out) >= 100 - 30 - STALE // P - 3
+    assert all(f.fresh.sum() == NUM_IMUS - 1 for f in out[30 + STALE // P + 2 :])
