@@ -60,7 +60,9 @@ class TickWriter:
     """Writes frame ``n`` of every IMU each 10 ms from a process of its own (the glove is a device:
     it must not share this process's interpreter with the reader it feeds)."""
 
-    def __init__(self, ptys, imus, bases, n_ticks, skip=frozenset(), corrupt=frozenset()):
+    def __init__(self, ptys, imus, bases, n_ticks, skip=frozenset(), corrupt=frozenset(), held=None):
+        """``held``: ``(ports, start, end)``, those ports' frames of ticks ``start..end-1`` written
+        together at tick ``end`` (a USB hub or a kernel worker that delivers them late)."""
         ticks = []
         for n in range(n_ticks):
             frames = []
@@ -75,6 +77,12 @@ class TickWriter:
                     frame[6 + 30] ^= 0x40
                 frames.append(bytes(frame))
             ticks.append(frames)
+        if held is not None:
+            ports, start, end = held
+            for p in ports:
+                ticks[end][p] = b"".join(ticks[n][p] for n in range(start, end + 1))
+                for n in range(start, end):
+                    ticks[n][p] = b""
         self._chunk = encode_chunk(ticks) + encode_chunk([])
         self._proc = start_writer([p.master_fd for p in ptys], PERIOD_MS * 1_000_000)
 
@@ -216,15 +224,16 @@ class _Interrupted:
     interrupt_result: object
 
 
-def _stream_with_an_interruption(bases: dict[int, int], n_ticks: int, frames_first: int, interrupt) -> _Interrupted:
+def _stream_with_an_interruption(bases: dict[int, int], n_ticks: int, frames_first: int, interrupt, held=None) -> _Interrupted:
     """``n_ticks`` of all 16 IMUs from a device process into a ``SerialGloveSource`` (latency 150 ms);
-    once more than ``frames_first`` frames are out, ``interrupt(source)`` runs, then the stream ends."""
+    once more than ``frames_first`` frames are out, ``interrupt(source)`` runs, then the stream ends.
+    ``held`` as in ``TickWriter``."""
     imus = list(range(NUM_IMUS))
     ptys = [PtyPair() for _ in range(NUM_IMUS)]
     try:
         source = SerialGloveSource(glove_config([p.path for p in ptys], imus, latency_ms=150.0))
         assert wait_for(lambda: all(h.connected for h in source.health()))
-        writer = TickWriter(ptys, imus, bases, n_ticks)
+        writer = TickWriter(ptys, imus, bases, n_ticks, held=held)
         frames = []
         consumer = threading.Thread(target=lambda: frames.extend(source.frames()), daemon=True)
         consumer.start()
@@ -274,16 +283,19 @@ def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():
     assert all(b > a for a, b in zip(times, times[1:]))
 
 
-def test_a_stopped_process_loses_nothing_that_waited_in_the_ports():
-    """The whole process is stopped for 0.3 s (SIGSTOP, as a busy machine deschedules it) while the
-    device keeps writing: the reader's wait returns empty past its timeout, the ports are full,
-    and the backlog must still come out as complete frames, not as gaps with its samples late."""
+@pytest.mark.parametrize("stop_s", [0.3, 1.2])
+def test_a_stopped_process_loses_nothing_that_waited_in_the_ports(stop_s):
+    """The whole process is stopped (SIGSTOP, as a busy machine deschedules it) while the device
+    keeps writing, for less and for far more than the synchronizer's 200-ms stale limit: the
+    reader's wait returns empty past its timeout, the ports are full, and the backlog must still
+    come out as complete frames, not as gaps with its samples late, and no IMU may be shut out
+    of the frames after it (the ports' backlogs are read one after another)."""
     n_ticks = 300
 
     def stop(source: SerialGloveSource) -> float:
         # The helper reports how long the stop really lasted: on a busy machine its own sleep runs over.
         stopper = subprocess.Popen([sys.executable, "-c", "import os, signal, time; t = time.monotonic(); "
-                                    f"os.kill({os.getpid()}, signal.SIGSTOP); time.sleep(0.3); os.kill({os.getpid()}, signal.SIGCONT); "
+                                    f"os.kill({os.getpid()}, signal.SIGSTOP); time.sleep({stop_s}); os.kill({os.getpid()}, signal.SIGCONT); "
                                     "print(time.monotonic() - t)"], stdout=subprocess.PIPE, text=True)  # fmt: skip
         return float(stopper.communicate(timeout=30)[0])
 
@@ -291,12 +303,26 @@ def test_a_stopped_process_loses_nothing_that_waited_in_the_ports():
     sync, written_late, stopped_s = run.sync, run.written_late, run.interrupt_result
     complete = {min(t) for t, f in zip(run.ticks, run.frames) if len(t) == 1 and f.fresh.all()}
     missing = sorted(set(range(WARMUP_TICKS, n_ticks)) - complete)
-    if stopped_s > 0.6:
-        # Stops much past the synchronizer's 200-ms stale limit are not what this test covers
-        # (docs/data-model.md).
-        pytest.skip(f"the process was stopped for {stopped_s:.2f} s, not 0.3 s (a busy machine)")
+    if stopped_s > stop_s + 1.5:
+        # A stop stretched past the stream's end by a busy machine is not the case this test covers.
+        pytest.skip(f"the process was stopped for {stopped_s:.2f} s, not {stop_s} s (a busy machine)")
     assert len(missing) <= 2 + written_late, (missing, written_late, stopped_s, sync.counters())
     assert sync.late_dropped - run.late_before <= NUM_IMUS * (1 + written_late), (missing, written_late, stopped_s, sync.counters())
+
+
+def test_ports_that_deliver_a_backlog_late_are_not_shut_out_of_the_frames_after_it():
+    """Fifteen ports deliver nothing for 400 ms (longer than the 200-ms stale limit) while IMU 0's
+    port, written first every tick, streams on; then they deliver their backlog at once. The
+    backlog came after its frames' deadlines and is late, but from the next ticks on every frame
+    is complete again: the fifteen are live from their first sample on, not waiting behind
+    IMU 0's frames forever."""
+    n_ticks, start, end = 300, 100, 140
+    run = _stream_with_an_interruption({k: 3000 + 11 * k for k in range(NUM_IMUS)}, n_ticks, 30, lambda source: None,
+                                       held=(range(1, NUM_IMUS), start, end))  # fmt: skip
+    complete = {min(t) for t, f in zip(run.ticks, run.frames) if len(t) == 1 and f.fresh.all()}
+    missing = sorted(set(range(end + 3, n_ticks)) - complete)
+    assert len(missing) <= 2 + run.written_late, (missing, run.written_late, run.sync.counters())
+    assert run.sync.late_dropped <= (NUM_IMUS - 1) * (end - start + 1) + NUM_IMUS * (1 + run.written_late), run.sync.counters()
 
 
 def test_reader_recovers_when_a_pty_is_closed_and_reopened(tmp_path):
