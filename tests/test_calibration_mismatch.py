@@ -1,10 +1,12 @@
 """The mismatch cohort: subjects who depart from the solvers' model; the never-crash and self-diagnosis contracts."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from fsglove_sdk.calibration.calibrate import diagnose_pose_calibration
-from fsglove_sdk.calibration.pose_solver import PoseCalibration
+from fsglove_sdk.calibration.calibrate import calibrate, diagnose_pose_calibration
+from fsglove_sdk.calibration.pose_solver import PoseCalibration, PoseSolverOptions
 from fsglove_sdk.datamodel import HandSide
 from fsglove_sdk.hand import load_hand_model
 from fsglove_sdk.hand.anatomy import model_joint_frames
@@ -92,6 +94,21 @@ def test_heading_error_is_continuous_drift_plus_compass_deviation():
     a = heading_error(magnetic)(np.zeros(1), np.broadcast_to(np.eye(3), (1, 16, 3, 3)))
     b = heading_error(magnetic)(np.zeros(1), np.broadcast_to(turned, (1, 16, 3, 3)))
     assert np.abs(a - b).max() > np.deg2rad(0.1)  # the error depends on the IMU's own heading
+
+
+def test_own_hinge_axes_are_kept_only_when_the_subject_has_them(model):
+    """The per-user hinge axes pass the likelihood-ratio test for a subject whose axes are tilted 6°
+    (and lower its error), and not for one whose hinges are the model's."""
+    ideal = simulate_subject(model, 103, 2.0, 10.0, held_out_pinches=False)
+    assert not calibrate(ideal.capture, model, solve_shape=False).pose.hinge_axes_estimated
+    tilted = simulate_subject(model, 103, 2.0, 10.0, held_out_pinches=False,
+                              mismatch=replace(MismatchSpec.only("hinge_axes"), hinge_tilt_deg=6.0))  # fmt: skip
+    kept = calibrate(tilted.capture, model, solve_shape=False)
+    model_axes = calibrate(tilted.capture, model, solve_shape=False, pose_options=PoseSolverOptions(hinge_axis_sigma=None))
+    assert kept.pose.hinge_axes_estimated and not model_axes.pose.hinge_axes_estimated
+    error = {name: evaluate(tilted, model, r.profile, shape_metrics=False)["joint_deg"].mean() for name, r in
+             (("own", kept), ("model", model_axes))}  # fmt: skip
+    assert error["own"] < error["model"] - 0.8, error
 
 
 def test_six_axis_subjects_calibrate_without_failures(model):

@@ -88,11 +88,16 @@ class PoseSolverOptions:
     link against the hand. The user's imprecision is per joint, so per-link residuals along a finger are
     correlated and grow distally; per joint they are independent. None: per joint when the functional
     motion and the priors are used (the three poses alone then leave the solution poorly pinned)."""
-    hinge_axis_sigma: float | None = None
+    hinge_axis_sigma: float | None = np.deg2rad(3.0)
     """Prior σ (rad, per axis) of each near-hinge joint's own flexion axis around the model's; the axis
     (two tilt angles of the joint frame) is then estimated with the installations from the functional
-    motion. None: the model's axes are taken as exact. An experiment, off by default: on development seeds
-    σ 1.5° moved ideal / mismatch 1.89° / 4.70° to 1.98° / 4.65° (docs/calibration.md)."""
+    motion, and kept when ``hinge_axis_min_gain`` says the data ask for it. None: the model's axes are
+    taken as exact. 3° is the mismatch cohort's tilt (docs/calibration.md)."""
+    hinge_axis_min_gain: float | None = 18.8
+    """Least cost reduction for which the per-user hinge axes are kept over the model's (a likelihood-ratio
+    test: were the model's axes right, twice the reduction would be χ² with 20 degrees of freedom, two
+    tilts per hinge; 18.8 is half its 99th percentile). None: always keep them. The calibration then
+    costs a second solve, warm started from the first."""
     posture_shared_fraction: float = 0.0
     """Fraction of the hold imprecision's variance shared by the three holds (a per-joint random effect:
     the user's own posture, repeated in every hold). 0: independent holds. Used with per-joint holds. An
@@ -121,8 +126,10 @@ class PoseCalibration:
         hold_residual_rad: ``(3, 16)`` geodesic residual per pose and IMU, rad: against its parent IMU with
             per-joint hold residuals, else against the hand (the wrist IMU always against the hand); always
             against straight fingers (the estimated air flexion is not taken off, so refusals see all of it).
-        hinge_residual_rad: ``(16,)`` RMS twist/spread residual of each joint over the functional motion, rad (NaN if unused).
+        hinge_residual_rad: ``(16,)`` RMS twist/spread of each joint about the model's axes over the functional motion,
+            rad (NaN if unused).
         air_flexion_rad: ``(16,)`` estimated extra bend of each joint in the two holds in the air, rad (0 if not estimated).
+        hinge_axes_estimated: The near-hinges' own axes were estimated and kept (``hinge_axis_min_gain``).
         cost: Final least-squares cost.
         iterations: Function evaluations used.
     """
@@ -135,6 +142,7 @@ class PoseCalibration:
     hold_residual_rad: np.ndarray
     hinge_residual_rad: np.ndarray = field(default_factory=lambda: np.full(NUM_IMUS, np.nan))
     air_flexion_rad: np.ndarray = field(default_factory=lambda: np.zeros(NUM_IMUS))
+    hinge_axes_estimated: bool = False
     cost: float = 0.0
     iterations: int = 0
 
@@ -373,14 +381,16 @@ class _Problem:
         E = np.swapaxes(PC, -1, -2) @ (A[None] @ self.holds_R)
         return _log(E), PC
 
-    def functional_terms(self, A, C):
-        """Hinge twist/spread, MCP twist and limit excess over the functional motion, and what the Jacobian needs."""
+    def functional_terms(self, A, C, frames=None):
+        """Hinge twist/spread, MCP twist and limit excess over the functional motion, and what the Jacobian
+        needs; about the joint frames ``frames`` ``(15, 3, 3)`` (default: the current estimate's)."""
         link = A @ self.functional_R @ np.swapaxes(C, -1, -2)  # (T, 16, 3, 3) model_R_link
         parent = link[:, self.parents]
         local = np.swapaxes(parent, -1, -2) @ link[:, self.joints]
         if self.hand is HandSide.LEFT:
             local = _MIRROR @ local @ _MIRROR
-        L = np.swapaxes(self.F_eff, -1, -2) @ local @ self.F_eff
+        F = self.F_eff if frames is None else frames
+        L = np.swapaxes(F, -1, -2) @ local @ F
         angles, D = _euler_zyx_and_rate(L)
         hinge = angles[:, HINGE_JOINTS - 1, :2]
         mcp = angles[:, NO_TWIST_JOINTS - 1, 0]
@@ -630,10 +640,20 @@ def solve_pose_calibration(
     func_R = None
     if options.use_functional and functional_quats is not None and len(functional_quats):
         func_R = _select_functional(quat_to_matrix(np.asarray(functional_quats, dtype=float)), options.max_functional_samples)
-    problem = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
+    test_axes = func_R is not None and options.hinge_axis_sigma is not None and options.hinge_axis_min_gain is not None
+    first = replace(options, hinge_axis_sigma=None) if test_axes else options
+    problem = _Problem(holds_R, func_R, frames, hand, first, C0, P0)
     x0 = np.zeros(problem.n_params)
     x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
-    result = robust_least_squares(problem.residuals, problem.jacobian, x0, scale=options.loss_scale, max_iterations=40, ftol=1e-6, xtol=1e-6)
+    result = _solve(problem, x0)
+    axes_estimated = problem.n_axis_params > 0
+    if test_axes:
+        # The same problem with each hinge's own axis, started where the model's axes ended.
+        with_axes = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
+        x1 = np.concatenate([result.x[: problem.N_A0], np.zeros(with_axes.n_axis_params), result.x[problem.N_A0 :]])
+        candidate = _solve(with_axes, x1)
+        if result.cost - candidate.cost > options.hinge_axis_min_gain:
+            problem, result, axes_estimated = with_axes, candidate, True
     A, C, P = problem.unpack(result.x)
     air = np.zeros(NUM_IMUS)
     air[problem.joints[: problem.n_air]] = result.x[problem.N_AIR0 :]
@@ -643,7 +663,9 @@ def solve_pose_calibration(
     hold_res = np.linalg.norm(problem._state(straight)[-1]["hold_rows"], axis=-1)
     hinge_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
-        hinge = problem.functional_terms(A, C)[0]
+        # About the model's axes even when the user's own were estimated: the departure from the model
+        # is what the refusal limits and the self-diagnosis judge.
+        hinge = problem.functional_terms(A, C, problem.F)[0]
         hinge_res[HINGE_JOINTS] = np.sqrt(np.mean(hinge**2, axis=(0, 2)))
     return PoseCalibration(
         hand=hand,
@@ -654,6 +676,11 @@ def solve_pose_calibration(
         hold_residual_rad=hold_res,
         hinge_residual_rad=hinge_res,
         air_flexion_rad=air,
+        hinge_axes_estimated=axes_estimated,
         cost=float(result.cost),
         iterations=int(result.evaluations),
     )
+
+
+def _solve(problem: _Problem, x0: np.ndarray):
+    return robust_least_squares(problem.residuals, problem.jacobian, x0, scale=problem.opt.loss_scale, max_iterations=40, ftol=1e-6, xtol=1e-6)
