@@ -124,7 +124,7 @@ def test_six_axis_subjects_calibrate_without_failures(model):
 def _pose_with_residuals(hinge_deg, hold_deg) -> PoseCalibration:
     eye = np.broadcast_to(np.eye(3), (16, 3, 3)).copy()
     return PoseCalibration(HandSide.RIGHT, eye, eye, np.zeros(16), np.broadcast_to(np.eye(3), (3, 3, 3)).copy(),
-                           np.deg2rad(hold_deg), np.deg2rad(hinge_deg))  # fmt: skip
+                           np.deg2rad(hold_deg), np.deg2rad(hinge_deg), np.deg2rad(hinge_deg))  # fmt: skip
 
 
 def test_diagnosis_names_the_finger_whose_residuals_are_high():

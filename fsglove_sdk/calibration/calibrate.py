@@ -51,7 +51,8 @@ class DiagnosisThresholds:
     """When a finger's calibration is flagged as probably poor (a warning, not a refusal).
 
     A finger is flagged when ``hinge / hinge_scale_deg + hold / hold_scale_deg > 2``, with ``hinge``
-    the mean RMS twist/spread of its near-hinge joints over the functional motion and ``hold`` the
+    the mean RMS twist/spread of its near-hinge joints about the model's axes over the functional
+    motion (``PoseCalibration.hinge_model_residual_rad``) and ``hold`` the
     mean residual of its IMUs in the three reference holds (degrees). The scales were set on the
     simulated ideal and mismatch cohorts (``fsglove_sdk.sim.mismatch``, development seeds 100–113,
     140 fingers: those over 5° true mean joint error flagged 91 %, those under 3° 1.4 %); the
@@ -65,7 +66,7 @@ class DiagnosisThresholds:
 def diagnose_pose_calibration(pose: PoseCalibration, thresholds: DiagnosisThresholds | None = None) -> dict[str, str]:
     """Finger → warning for each finger whose residuals say its calibration is probably poor (DiagnosisThresholds)."""
     thresholds = thresholds or DiagnosisThresholds()
-    hinge = np.rad2deg(pose.hinge_residual_rad)
+    hinge = np.rad2deg(pose.hinge_model_residual_rad)
     hold = np.rad2deg(pose.hold_residual_rad)
     out = {}
     for finger, chain in FINGER_JOINTS.items():
@@ -232,6 +233,8 @@ def calibrate(
     residuals = {
         "hold_residual_deg": {n: np.rad2deg(pose.hold_residual_rad[i]).round(3).tolist() for i, n in enumerate(REFERENCE_STEPS)},
         "hinge_residual_deg": np.rad2deg(pose.hinge_residual_rad).round(3).tolist(),
+        "hinge_model_residual_deg": np.rad2deg(pose.hinge_model_residual_rad).round(3).tolist(),
+        "hinge_axes_estimated": pose.hinge_axes_estimated,
         "heading_spread_deg": round(pose.heading_spread_deg(), 3),
         "hold_spread_deg": {n: np.asarray(v).round(3).tolist() for n, v in capture.hold_spread_deg.items()},
         "compute_ms": round(compute_ms, 2),

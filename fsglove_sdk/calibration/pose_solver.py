@@ -126,8 +126,11 @@ class PoseCalibration:
         hold_residual_rad: ``(3, 16)`` geodesic residual per pose and IMU, rad: against its parent IMU with
             per-joint hold residuals, else against the hand (the wrist IMU always against the hand); always
             against straight fingers (the estimated air flexion is not taken off, so refusals see all of it).
-        hinge_residual_rad: ``(16,)`` RMS twist/spread of each joint about the model's axes over the functional motion,
-            rad (NaN if unused).
+        hinge_residual_rad: ``(16,)`` RMS twist/spread of each joint over the functional motion about the axes
+            the solution used (the user's own where estimated), rad (NaN if unused): what the refusal limits read.
+        hinge_model_residual_rad: ``(16,)`` the same about the model's axes, rad: how far the user's joints depart
+            from the model's hinges, what the self-diagnosis reads (equal to ``hinge_residual_rad`` when the
+            model's axes were used).
         air_flexion_rad: ``(16,)`` estimated extra bend of each joint in the two holds in the air, rad (0 if not estimated).
         hinge_axes_estimated: The near-hinges' own axes were estimated and kept (``hinge_axis_min_gain``).
         cost: Final least-squares cost.
@@ -141,6 +144,7 @@ class PoseCalibration:
     model_R_hand_poses: np.ndarray
     hold_residual_rad: np.ndarray
     hinge_residual_rad: np.ndarray = field(default_factory=lambda: np.full(NUM_IMUS, np.nan))
+    hinge_model_residual_rad: np.ndarray = field(default_factory=lambda: np.full(NUM_IMUS, np.nan))
     air_flexion_rad: np.ndarray = field(default_factory=lambda: np.zeros(NUM_IMUS))
     hinge_axes_estimated: bool = False
     cost: float = 0.0
@@ -662,11 +666,10 @@ def solve_pose_calibration(
     problem.residuals(straight)
     hold_res = np.linalg.norm(problem._state(straight)[-1]["hold_rows"], axis=-1)
     hinge_res = np.full(NUM_IMUS, np.nan)
+    hinge_model_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
-        # About the model's axes even when the user's own were estimated: the departure from the model
-        # is what the refusal limits and the self-diagnosis judge.
-        hinge = problem.functional_terms(A, C, problem.F)[0]
-        hinge_res[HINGE_JOINTS] = np.sqrt(np.mean(hinge**2, axis=(0, 2)))
+        hinge_res[HINGE_JOINTS] = np.sqrt(np.mean(problem.functional_terms(A, C)[0] ** 2, axis=(0, 2)))
+        hinge_model_res[HINGE_JOINTS] = np.sqrt(np.mean(problem.functional_terms(A, C, problem.F)[0] ** 2, axis=(0, 2)))
     return PoseCalibration(
         hand=hand,
         model_R_imuworld=A,
@@ -675,6 +678,7 @@ def solve_pose_calibration(
         model_R_hand_poses=P,
         hold_residual_rad=hold_res,
         hinge_residual_rad=hinge_res,
+        hinge_model_residual_rad=hinge_model_res,
         air_flexion_rad=air,
         hinge_axes_estimated=axes_estimated,
         cost=float(result.cost),
