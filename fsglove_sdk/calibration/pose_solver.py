@@ -13,8 +13,11 @@ world is ``P_0 = G`` (rest; a pure tilt, its heading defines the model world's),
 During the functional motion, PIP/DIP and the thumb's MCP/IP act as near-hinges
 and the finger MCPs do not twist: the twist and spread of those joints, seen
 through both neighbouring IMUs, pin down the parts of ``C_i`` the three poses
-cannot (DESIGN §6). Joint limits and weak priors (mounting near nominal, the
-x- and y-rotations about roughly their nominal axes) keep the problem well posed.
+cannot (DESIGN §6). Each near-hinge's own axis may depart from the model's: it is
+estimated too (a prior around the model's) and kept when a likelihood-ratio test
+against the model's axes says the data ask for it. Joint limits and weak priors
+(mounting near nominal, the x- and y-rotations about roughly their nominal axes)
+keep the problem well posed.
 Everything is solved as one robust (soft-L1) least-squares problem.
 """
 
@@ -25,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from fsglove_sdk.datamodel import NUM_IMUS, HandSide
-from fsglove_sdk.calibration.robust_lm import robust_least_squares
+from fsglove_sdk.calibration.robust_lm import RobustLsqResult, robust_least_squares
 from fsglove_sdk.hand.anatomy import JOINT_LIMITS
 from fsglove_sdk.hand.model_data import JOINT_PARENTS
 from fsglove_sdk.mounting import model_R_imuworld, nominal_link_R_imu
@@ -650,12 +653,14 @@ def solve_pose_calibration(
     x0 = np.zeros(problem.n_params)
     x0[: problem.N_H] = np.arctan2(np.sin(h0).mean(), np.cos(h0).mean()) if options.shared_heading else h0
     result = _solve(problem, x0)
+    evaluations = result.evaluations
     axes_estimated = problem.n_axis_params > 0
     if test_axes:
         # The same problem with each hinge's own axis, started where the model's axes ended.
         with_axes = _Problem(holds_R, func_R, frames, hand, options, C0, P0)
         x1 = np.concatenate([result.x[: problem.N_A0], np.zeros(with_axes.n_axis_params), result.x[problem.N_A0 :]])
         candidate = _solve(with_axes, x1)
+        evaluations += candidate.evaluations
         if result.cost - candidate.cost > options.hinge_axis_min_gain:
             problem, result, axes_estimated = with_axes, candidate, True
     A, C, P = problem.unpack(result.x)
@@ -682,9 +687,9 @@ def solve_pose_calibration(
         air_flexion_rad=air,
         hinge_axes_estimated=axes_estimated,
         cost=float(result.cost),
-        iterations=int(result.evaluations),
+        iterations=int(evaluations),
     )
 
 
-def _solve(problem: _Problem, x0: np.ndarray):
+def _solve(problem: _Problem, x0: np.ndarray) -> RobustLsqResult:
     return robust_least_squares(problem.residuals, problem.jacobian, x0, scale=problem.opt.loss_scale, max_iterations=40, ftol=1e-6, xtol=1e-6)
