@@ -259,11 +259,13 @@ class ImuSynchronizer:
         self._offset: list[int | None] = [None] * NUM_IMUS
         self._last_dev: list[int] = [0] * NUM_IMUS
         # Receipt clock: host time less the part of each gap between two receipts past two periods
-        # (a stall of the reader, not silence of the IMUs); per IMU, its time at the IMU's last receipt.
+        # (a stall of the reader, not silence of the IMUs); per IMU, its time at the IMU's last receipt
+        # and at its last receipt in time for its frame.
         self._rx_host = 0
         self._rx_skipped = 0
         self._rx_gap_cap = 2 * period
         self._last_rx: list[int] = [0] * NUM_IMUS
+        self._live_rx: list[int] = [0] * NUM_IMUS
         self._expected_set = frozenset(expected)
         # Every IMU expected: frames where all are fresh (nearly all of them) take a short path.
         self._all16 = len(expected) == NUM_IMUS
@@ -383,14 +385,18 @@ class ImuSynchronizer:
         # Every sample, in the window or not, tells where the grid should be.
         self._phase_sum += dd
         self._phase_n += 1
-        if i < 0:
-            self._count_late(k)
-            return
-        recent.append(dev)
+        # A late sample still shows where its IMU's stream is (it revives an IMU whose backlog came
+        # after its frames closed), but only a sample in time for its frame keeps the IMU live on the
+        # receipt clock: a port delivering ever later than its frames' deadlines must not hold them.
         seen = self._last_seen
         last = seen[k]
         if last is None or key > last:
             seen[k] = key
+        if i < 0:
+            self._count_late(k)
+            return
+        self._live_rx[k] = rx
+        recent.append(dev)
         if key > self._last_any:
             self._last_any = key
         slop = self.slop_ns
@@ -471,14 +477,15 @@ class ImuSynchronizer:
                 out.append(frame)
 
     def _needed_mask(self, t: int) -> int:
-        """Bits of the expected IMUs still live at time ``t`` (those a frame waits for): seen within
-        the stale limit before ``t``, or received within the stale limit of the receipt clock."""
+        """Bits of the expected IMUs still live at time ``t`` (those a frame waits for): a sample (late
+        or not) keyed within the stale limit before ``t``, or one in time for its frame received within
+        the stale limit of the receipt clock."""
         mask = 0
         startup = t - self._start_ns <= self.stale_limit_ns
         limit = self.stale_limit_ns
         seen = self._last_seen
         rx_since = self._rx_host - self._rx_skipped - limit
-        rx_at = self._last_rx
+        rx_at = self._live_rx
         if self._all16 and (startup or (None not in seen and (t - min(seen) <= limit or min(rx_at) >= rx_since))):
             return _FULL_MASK
         for k in self.imus:

@@ -435,3 +435,20 @@ def test_an_imu_that_stops_while_the_others_stream_stops_holding_frames_after_th
     # Frames close on their own (not at a deadline) once IMU 3's silence passed the stale limit.
     assert len(out) >= 100 - 30 - STALE // P - 3
     assert all(f.fresh.sum() == NUM_IMUS - 1 for f in out[30 + STALE // P + 2 :])
+
+
+def test_a_port_that_delivers_ever_later_than_its_deadlines_does_not_hold_the_frames():
+    """IMU 5's delivery steps up by 300 ms and stays there (its samples come after their frames'
+    deadlines): once it has been late for the stale limit, the frames close as soon as the other
+    fifteen are in, as they did before the receipt clock, not a deadline later."""
+    sync = make_sync(max_latency_ns=50_000_000)
+    samples = [sample(k, n, host=T0 + n * P + k * 20_000 + (300_000_000 if k == 5 and n >= 50 else 0))
+               for n in range(150) for k in range(NUM_IMUS)]  # fmt: skip
+    samples.sort(key=lambda s: s.host_time_ns)
+    closed = []
+    for s in samples:
+        closed += [(f, s.host_time_ns) for f in sync.push(s)]
+    after = [(f, at) for f, at in closed if f.frame_time_ns >= T0 + (50 + STALE // P + 10) * P]
+    assert len(after) >= 150 - 50 - STALE // P - 10 - 1
+    assert all(at - f.frame_time_ns < SLOP + P for f, at in after), max(at - f.frame_time_ns for f, at in after)
+    assert all(not f.fresh[5] and f.fresh.sum() == NUM_IMUS - 1 for f, _ in after)
