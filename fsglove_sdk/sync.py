@@ -25,9 +25,10 @@ whose IMUs all run at the same nominal rate:
   and it no longer holds frames back. Silence is judged on the receipt clock
   too: an IMU still holds frames back while less than ``stale_limit`` of
   receipts (any IMU's, each gap between them counted as at most two periods)
-  passed since its own last one. After a stall of the reader the ports' backlogs
-  arrive one after another; without this, the first port's backlog would run
-  ahead of the others, declare them gone and close its frames without them.
+  passed since its own last one in time for its frame. After a stall of the
+  reader the ports' backlogs arrive one after another; without this, the first
+  port's backlog would run ahead of the others, declare them gone and close its
+  frames without them. A late sample's time still counts as the IMU's last seen.
 * The grid phase follows the mean arrival phase of all samples (a first-order
   loop, faster while far off), so host/device rate mismatch does not walk the
   grid off the samples and a grid anchored on a delayed first sample recovers.
