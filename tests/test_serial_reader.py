@@ -314,8 +314,8 @@ def test_ports_that_deliver_a_backlog_late_are_not_shut_out_of_the_frames_after_
     """Fifteen ports deliver nothing for 400 ms (longer than the 200-ms stale limit) while IMU 0's
     port, written first every tick, streams on; then they deliver their backlog at once. The
     backlog came after its frames' deadlines and is late, but from the next ticks on every frame
-    is complete again: the fifteen are live from their first sample on, not waiting behind
-    IMU 0's frames forever."""
+    is complete again: the late samples show where the fifteen streams are, so the frames wait for
+    them again instead of closing on IMU 0 alone forever."""
     n_ticks, start, end = 300, 100, 140
     run = _stream_with_an_interruption({k: 3000 + 11 * k for k in range(NUM_IMUS)}, n_ticks, 30, lambda source: None,
                                        held=(range(1, NUM_IMUS), start, end))  # fmt: skip
