@@ -100,6 +100,13 @@ class TickWriter:
         return ticks[:, 1] - scheduled - np.min(ticks[:, 1] - scheduled), ticks[:, 2] != 0
 
 
+def ticks_written_late(written: tuple[np.ndarray, np.ndarray], wait_ns: int) -> int:
+    """Of ``TickWriter.join``'s report, the ticks the device wrote later than a frame waits
+    (``wait_ns``) or could not send (a full port): lost to the device, not to the reader."""
+    late, unsent = written
+    return int(np.count_nonzero((late > wait_ns) | unsent))
+
+
 def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     rng = np.random.default_rng(1234)
     n_ticks = 300  # 3 s at 100 Hz
@@ -169,8 +176,7 @@ def test_source_over_16_ptys_flags_exactly_the_lost_samples():
     without = sorted(set(range(WARMUP_TICKS, n_ticks)) - set(by_tick) - mixed_ticks)
     # The device is a process of its own: descheduled past the synchronizer's wait (seen once in
     # the full suite, a run of ~25 ticks), it sends those ticks too late for their frames.
-    writer_late, unsent = written[0]
-    written_late = int(np.count_nonzero((writer_late > source.sync.wait_ns) | unsent))
+    written_late = ticks_written_late(written[0], source.sync.wait_ns)
     assert len(by_tick) >= 0.99 * n_ticks - WARMUP_TICKS - 2 * len(mixed) - written_late, (without, written_late, source.sync.counters())
     # The first ticks are a warm-up: on a loaded machine the 16 threads may first be
     # scheduled late, before the per-IMU clock offsets have settled. No loss is injected there.
@@ -241,7 +247,7 @@ def _stream_with_an_interruption(bases: dict[int, int], n_ticks: int, frames_fir
         assert wait_for(lambda: len(frames) > frames_first, 20.0)
         late_before, frames_before = source.sync.late_dropped, len(frames)
         result = interrupt(source)
-        writer_late, unsent = writer.join()
+        written = writer.join()
         time.sleep(0.5)
         source.close()
         consumer.join(10)
@@ -252,8 +258,7 @@ def _stream_with_an_interruption(bases: dict[int, int], n_ticks: int, frames_fir
     sync = source.sync
     ticks = [{(f.samples[k].device_time_ns // 1_000_000 - bases[k]) // PERIOD_MS for k in np.flatnonzero(f.fresh)}
              for f in frames]  # fmt: skip
-    written_late = int(np.count_nonzero((writer_late > sync.wait_ns) | unsent))
-    return _Interrupted(sync, frames, ticks, written_late, frames_before, late_before, result)
+    return _Interrupted(sync, frames, ticks, ticks_written_late(written, sync.wait_ns), frames_before, late_before, result)
 
 
 def test_a_held_up_reader_delivers_its_backlog_as_complete_frames():

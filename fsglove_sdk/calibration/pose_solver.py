@@ -671,9 +671,10 @@ def solve_pose_calibration(
     problem.residuals(straight)
     hold_res = np.linalg.norm(problem._state(straight)[-1]["hold_rows"], axis=-1)
     hinge_res = np.full(NUM_IMUS, np.nan)
-    hinge_model_res = np.full(NUM_IMUS, np.nan)
     if func_R is not None:
         hinge_res[HINGE_JOINTS] = np.sqrt(np.mean(problem.functional_terms(A, C)[0] ** 2, axis=(0, 2)))
+    hinge_model_res = hinge_res.copy()
+    if axes_estimated:
         hinge_model_res[HINGE_JOINTS] = np.sqrt(np.mean(problem.functional_terms(A, C, problem.F)[0] ** 2, axis=(0, 2)))
     return PoseCalibration(
         hand=hand,
